@@ -1,0 +1,43 @@
+"""peginsert.envs: the insertion MDP, its MuJoCo/dm_control backend, the parts and boards catalogue.
+
+Public entry points: `make_env` (TorchRL env), the gymnasium id `peginsert/Insertion-v0`, the
+catalogue (`part_names`, `board_names`, `get_part`, `get_board`) and `TEST_CASES` (thesis Table 3.2).
+"""
+
+from peginsert.envs.catalogue import board_names, get_board, get_part, part_names
+from peginsert.envs.mdp import TEST_CASES, InsertionMDP, MDPConfig, ZInitCurriculum
+from peginsert.envs.specs import BoardSpec, PartSpec, PinSpec
+
+__all__ = ["TEST_CASES", "BoardSpec", "InsertionMDP", "MDPConfig", "PartSpec", "PinSpec", "ZInitCurriculum",
+           "board_names", "get_board", "get_part", "make_env", "part_names"]
+
+
+def make_env(part="part1", board=None, test_case=None, pixels=True, image_size=64, seed=0, device="cpu",
+             grasp_noise_mm=None, grasp_noise_deg=None, **overrides):
+    """The insertion task as a TorchRL env.
+
+    Args:
+        part, board: catalogue names (`part1`..`part7`, `block1`..`block6`; `pcb1`, `pcb2`, `pcb3`,
+            `pcba1`, `block_board`), spec objects, mappings or YAML paths; `board=None` takes the
+            part's default board.
+        test_case: 1..7 fixes the initial-pose disturbance (l_xy, l_psi) to thesis Table 3.2.
+        pixels, image_size: render the two wrist cameras at image_size x image_size.
+        seed: seeds the reset procedure (grasp offset, disturbance); same seed, same trajectory.
+        grasp_noise_mm, grasp_noise_deg: in-hand offset range U(-g, g) in xy and yaw (0 disables).
+        **overrides: MDP (`l_xy_mm`, `l_psi_deg`, `z_init_mm`, `max_steps`, `reward_alpha`, ...),
+            admittance (`stiffness`, `damping_ratio`, `inertia`, `rate_hz`), sensor (`ft_cutoff_hz`),
+            physics (`physics_timestep`, `friction`), cameras (`camera_tilt_deg`, ...), `curriculum`.
+    """
+    from peginsert.envs.factory import (DEFAULT_GRASP_NOISE_DEG, DEFAULT_GRASP_NOISE_MM, make_settings,
+                                        use_headless_rendering)
+
+    use_headless_rendering()
+    from peginsert.envs.torchrl_env import InsertionEnv
+
+    settings = make_settings(
+        part=part, board=board, test_case=test_case, pixels=pixels, image_size=image_size,
+        grasp_noise_mm=DEFAULT_GRASP_NOISE_MM if grasp_noise_mm is None else grasp_noise_mm,
+        grasp_noise_deg=DEFAULT_GRASP_NOISE_DEG if grasp_noise_deg is None else grasp_noise_deg,
+        **overrides,
+    )
+    return InsertionEnv(settings, seed=seed, device=device)

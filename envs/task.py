@@ -1,0 +1,99 @@
+"""dm_control task of the insertion MDP on the MuJoCo cell (suite style: a Task over a Physics).
+
+The task only translates between the cell (metres, radians, world frame) and the backend-independent
+`InsertionMDP` (workspace frame, mm and degrees), which owns the rules.
+"""
+
+from __future__ import annotations
+
+import collections
+
+import numpy as np
+from dm_control.suite import base
+
+from peginsert.envs.board_geometry import Rect, pin_holes
+from peginsert.envs.mdp import InsertionMDP, Outcome, Pose, absolute_pose, relative_pose
+from peginsert.envs.physics import InsertionPhysics
+from peginsert.envs.poses import mat_to_euler
+from peginsert.envs.specs import BoardSpec, PartSpec
+
+MM = 1e-3
+CAMERAS = ("camera_0", "camera_1")
+
+
+class InsertionTask(base.Task):
+    """Insert the held part into its footprint on the board (thesis §3.1, Algorithm 6)."""
+
+    def __init__(self, part: PartSpec, board: BoardSpec, mdp: InsertionMDP, *, grasp_noise_mm: float,
+                 grasp_noise_deg: float, pixels: bool, image_size: int, random=None):
+        super().__init__(random=random)
+        if grasp_noise_mm < 0 or grasp_noise_deg < 0:
+            raise ValueError(f"grasp noise must be >= 0, got {grasp_noise_mm} mm, {grasp_noise_deg} deg")
+        self.part, self.board, self.mdp = part, board, mdp
+        self.grasp_noise_mm, self.grasp_noise_deg = grasp_noise_mm, grasp_noise_deg
+        self.pixels, self.image_size = pixels, image_size
+        footprint = board.footprint_of(part)
+        self.holes_m = [Rect(h.x0 * MM, h.y0 * MM, h.x1 * MM, h.y1 * MM)
+                        for h in pin_holes(part, footprint, board.clearance)]
+        # Workspace frame {w}: the TCP pose with the part seated (pin tips seat_depth below the surface).
+        self.target_pos = np.array([footprint[0], footprint[1], -part.seat_depth]) * MM
+        self.target_rot = np.eye(3)
+        self.grasp_offset = np.zeros(3)  # (dx mm, dy mm, dyaw deg) of the current episode, not observed
+        self.steps = 0
+        self.outcome = Outcome(0.0, False, False, False, "")
+
+    # --- Algorithm 6 ------------------------------------------------------------------------------
+    def initialize_episode(self, physics: InsertionPhysics) -> None:
+        rng = self.random
+        g_xy, g_psi = self.grasp_noise_mm, self.grasp_noise_deg
+        self.grasp_offset = np.array([rng.uniform(-g_xy, g_xy) if g_xy else 0.0,
+                                      rng.uniform(-g_xy, g_xy) if g_xy else 0.0,
+                                      rng.uniform(-g_psi, g_psi) if g_psi else 0.0])
+        physics.set_grasp_offset(self.grasp_offset[0] * MM, self.grasp_offset[1] * MM,
+                                 np.deg2rad(self.grasp_offset[2]))
+        pose = self.mdp.sample_initial_pose(rng, self.part.seat_depth)
+        position, rotation = absolute_pose(self.target_pos, self.target_rot, pose)
+        physics.teleport_tool(np.concatenate([position, mat_to_euler(rotation)]))
+        self.steps = 0
+        self.outcome = Outcome(0.0, False, False, False, "")
+
+    def tool_pose(self, physics: InsertionPhysics) -> Pose:
+        return relative_pose(self.target_pos, self.target_rot, physics.tcp_position(), physics.tool_rotation())
+
+    def before_step(self, action, physics: InsertionPhysics) -> None:
+        desired = self.mdp.desired_pose(self.tool_pose(physics), action)
+        position, rotation = absolute_pose(self.target_pos, self.target_rot, desired)
+        physics.set_desired_pose(np.concatenate([position, mat_to_euler(rotation)]))
+
+    def after_step(self, physics: InsertionPhysics) -> None:
+        self.steps += 1
+        seated = physics.pins_in_holes(self.holes_m, surface_z=0.0)
+        self.outcome = self.mdp.outcome(self.tool_pose(physics), seated, self.steps)
+        if self.outcome.terminated or self.outcome.truncated:
+            self.mdp.end_episode(self.outcome.success)
+
+    # --- observation, reward, termination ---------------------------------------------------------
+    def get_observation(self, physics: InsertionPhysics) -> collections.OrderedDict:
+        pose = self.tool_pose(physics)
+        twist = physics.tool_twist()
+        obs = collections.OrderedDict()
+        obs["pose"] = np.concatenate([pose.position, pose.rpy]).astype(np.float32)
+        obs["twist"] = np.concatenate([self.target_rot.T @ twist[:3] / MM,
+                                       np.rad2deg(self.target_rot.T @ twist[3:])]).astype(np.float32)
+        wrench = physics.wrench()
+        obs["wrench"] = np.concatenate([wrench[:3], wrench[3:] / MM]).astype(np.float32)  # N, N mm
+        if self.pixels:
+            for name in CAMERAS:
+                obs[name] = np.ascontiguousarray(physics.render(self.image_size, self.image_size, camera_id=name))
+        return obs
+
+    def get_reward(self, physics: InsertionPhysics) -> float:
+        return self.outcome.reward
+
+    def get_termination(self, physics: InsertionPhysics):
+        """dm_env convention: discount 0 ends a terminal episode, 1 a truncated one, None continues."""
+        if self.outcome.terminated:
+            return 0.0
+        if self.outcome.truncated:
+            return 1.0
+        return None

@@ -1,0 +1,1 @@
+"""peginsert.pipelines."""
