@@ -28,8 +28,12 @@ def make_env(part="part1", board=None, test_case=None, pixels=True, image_size=6
             admittance (`stiffness`, `damping_ratio`, `inertia`, `rate_hz`), sensor (`ft_cutoff_hz`),
             physics (`physics_timestep`, `friction`), cameras (`camera_tilt_deg`, ...), `curriculum`.
     """
-    from peginsert.envs.factory import (DEFAULT_GRASP_NOISE_DEG, DEFAULT_GRASP_NOISE_MM, make_settings,
-                                        use_headless_rendering)
+    from peginsert.envs.factory import (
+        DEFAULT_GRASP_NOISE_DEG,
+        DEFAULT_GRASP_NOISE_MM,
+        make_settings,
+        use_headless_rendering,
+    )
 
     use_headless_rendering()
     from peginsert.envs.torchrl_env import InsertionEnv

@@ -14,7 +14,7 @@ from typing import Any
 
 from peginsert.envs.admittance import AdmittanceGains
 from peginsert.envs.catalogue import get_board, get_part, part_names
-from peginsert.envs.mdp import InsertionMDP, MDPConfig, ZInitCurriculum, test_case_disturbance
+from peginsert.envs.mdp import InsertionMDP, MDPConfig, ZInitCurriculum, disturbance_of_test_case
 from peginsert.envs.specs import BoardSpec, PartSpec
 
 # Calibrated so that the scripted baselines reproduce the thesis' pattern (README, "Calibration").
@@ -74,7 +74,7 @@ def make_settings(part: str | PartSpec | Mapping = "part1", board: str | BoardSp
         clash = sorted({"l_xy_mm", "l_psi_deg"} & set(mdp_kwargs))
         if clash:
             raise ValueError(f"test_case={test_case} fixes l_xy_mm/l_psi_deg; do not also pass {clash}")
-        mdp_kwargs["l_xy_mm"], mdp_kwargs["l_psi_deg"] = test_case_disturbance(test_case)
+        mdp_kwargs["l_xy_mm"], mdp_kwargs["l_psi_deg"] = disturbance_of_test_case(test_case)
     curriculum = overrides.get("curriculum")
     if curriculum is True:
         curriculum = ZInitCurriculum()

@@ -24,7 +24,7 @@ TEST_CASES: dict[int, tuple[float, float]] = {
 }
 
 
-def test_case_disturbance(test_case: int) -> tuple[float, float]:
+def disturbance_of_test_case(test_case: int) -> tuple[float, float]:
     """(l_xy mm, l_psi deg) of a Table 3.2 test case."""
     if test_case not in TEST_CASES:
         raise ValueError(f"unknown test case {test_case!r}; allowed: {sorted(TEST_CASES)}")

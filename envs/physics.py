@@ -108,9 +108,9 @@ class InsertionPhysics(engine.Physics):
         pose_slice = slice(6, 12)
         self._pack_state()
         for i in range(nstep):
+            mujoco.mj_step(m, d, self.substeps)
             if i % self.fold_every == 0:
                 a_mat, b_mat, c_vec = self._fold()
-            mujoco.mj_step(m, d, self.substeps)
             np.matmul(a_mat, state, out=tmp_a)
             np.matmul(b_mat, raw, out=tmp_b)
             np.add(tmp_a, tmp_b, out=state)

@@ -5,6 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.data import Bounded, Composite, Unbounded
+
 from peginsert.components.encoders import (
     CPU_IMAGE_CHANNELS,
     THESIS_IMAGE_CHANNELS,
@@ -21,9 +25,6 @@ from peginsert.components.encoders import (
     make_multimodal_encoder,
     make_multimodal_stochastic_encoder,
 )
-from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
-from torchrl.data import Bounded, Composite, Unbounded
 
 IMAGE_KEYS = ("camera_0", "camera_1")
 STATE_KEYS = ("pose", "twist", "wrench")

@@ -4,8 +4,9 @@ import math
 
 import pytest
 import torch
-from peginsert.components.fusion import GPoE, MoE, NaiveMean, PoE, UniformMixture
 from torch.distributions import Independent, kl_divergence
+
+from peginsert.components.fusion import GPoE, MoE, NaiveMean, PoE, UniformMixture
 
 M, E, D = 3, 5, 4
 BATCH = (2, 3)

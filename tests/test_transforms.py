@@ -20,6 +20,13 @@ import numpy as np
 import pytest
 import torch
 from mock_insertion_env import CAMERA_KEYS, STATE_KEYS, MockInsertionEnv
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorDictReplayBuffer
+from torchrl.envs import CatTensors, Compose, SerialEnv, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
 from peginsert.components.transforms import (
     STATE_GROUPING_MODES,
     ImageDownsample,
@@ -29,12 +36,6 @@ from peginsert.components.transforms import (
     symexp,
     symlog,
 )
-from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
-from torch import nn
-from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorDictReplayBuffer
-from torchrl.envs import CatTensors, Compose, SerialEnv, TransformedEnv
-from torchrl.envs.utils import check_env_specs
 
 IMAGE_SHAPE = (16, 32)  # (H, W): the thesis' 1:2 aspect ratio, kept small
 MAX_STEPS = 4
