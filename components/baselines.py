@@ -131,7 +131,7 @@ class HybridForceMotionBaseline(TensorDictModuleBase):
             if not self._warned:
                 warnings.warn(f"{type(self).__name__}: no `is_init` (InitTracker) or `step_count` (StepCounter) "
                               "in the tensordict; episode starts are only known from policy.reset(): call it "
-                              "between episodes or append torchrl.envs.InitTracker() to the env", stacklevel=3)
+                              "between episodes or append torchrl.envs.InitTracker() to the env", stacklevel=2)
                 self._warned = True
             mask = torch.zeros(shape, dtype=torch.bool)
         if self._pending_reset or self._batch_shape != shape:
@@ -139,8 +139,11 @@ class HybridForceMotionBaseline(TensorDictModuleBase):
         return mask
 
     # --- the policy --------------------------------------------------------------------------------
-    @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        with torch.no_grad():
+            return self._act(tensordict)
+
+    def _act(self, tensordict: TensorDictBase) -> TensorDictBase:
         pose = tensordict.get("pose").detach().to("cpu", torch.float64)
         wrench = tensordict.get("wrench").detach().to("cpu", torch.float64)
         shape = pose.shape[:-1]
