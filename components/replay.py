@@ -11,13 +11,15 @@ under (non-slice) prioritized sampling the next frame must be gathered from stor
 
 Design (one storage row per transition, plus one extra row per *finished* episode):
 
-* Every stored row carries four small private entries: ``_uid`` (the buffer's write count when the row
+* Every stored row carries five small private entries: ``_uid`` (the buffer's write count when the row
   was written: unique forever), ``_next_index`` / ``_next_uid`` (storage index and uid of the row whose
   ``camera_k`` is this transition's next frame, ``-1`` while unknown), ``_traj_id`` (the collector's
   ``("collector", "traj_ids")``, ``-1`` without it) and ``_pad`` (bool).
 * ``extend`` flattens a ``[T]`` or ``[N, T]`` batch (time contiguous per env) and cuts it into
   segments: a segment ends at a done transition, where the trajectory id changes, at the end of an env
-  row, and at the end of the batch.  Inside a segment the next frame of row ``i`` is row ``i + 1``.
+  row, at the end of the batch, and wherever row ``i + 1``'s observation is not row ``i``'s next
+  observation (checked on the non-image entries, see below; so even shuffled transitions are stored
+  correctly).  Inside a segment the next frame of row ``i`` is row ``i + 1``.
 * A segment that ends with ``done`` gets a **pad row** written right after it: a copy of the last
   transition whose observation entries hold the final next observation.  Pads have sampling priority
   exactly 0 (sum-tree leaf 0, min-tree leaf +inf), so they are never sampled and do not disturb the
@@ -95,7 +97,7 @@ class FrameOncePrioritizedReplayBuffer(TensorDictPrioritizedReplayBuffer):
         storage: ``"tensor"`` (``LazyTensorStorage``), ``"memmap"`` (``LazyMemmapStorage`` in
             ``scratch_dir``) or a TorchRL ``TensorStorage`` (whose ``max_size`` wins over ``capacity``).
         scratch_dir: directory of the memmap storage (``None``: a temporary one).
-        device: storage device (images stay uint8 there).
+        device: storage device (images stay uint8 there); the priority trees stay on the CPU.
         done_key: per-transition done flag that ends an episode.
         traj_key: trajectory-id entry written by TorchRL collectors.
         priority_key: entry read by :meth:`update_tensordict_priority` (and by :meth:`extend` when the
@@ -135,6 +137,7 @@ class FrameOncePrioritizedReplayBuffer(TensorDictPrioritizedReplayBuffer):
             batch_size=batch_size,
             priority_key=priority_key,
             generator=generator,
+            sampler_device="cpu",  # CPU sum/min trees: TorchRL's CUDA trees need a CUDA-built wheel
         )
         if self._storage.ndim != 1:
             raise ValueError(f"{type(self).__name__} supports 1-D storages only.")
@@ -183,7 +186,7 @@ class FrameOncePrioritizedReplayBuffer(TensorDictPrioritizedReplayBuffer):
         n = len(self._storage)
         next_index = cols.get(_NEXT_INDEX)[:n]
         pad = cols.get(_PAD)[:n]
-        pending = ((next_index < 0) & ~pad).nonzero().squeeze(-1)
+        pending = ((next_index < 0) & ~pad).nonzero().squeeze(-1).cpu()
         if pending.numel() == 0:
             return []
         pending_traj = cols.get(_TRAJ_ID)[pending].cpu()
@@ -205,7 +208,13 @@ class FrameOncePrioritizedReplayBuffer(TensorDictPrioritizedReplayBuffer):
         """Store a collector batch (``[T]`` or ``[N, T]``) once per frame; returns the storage indices.
 
         ``tensordicts`` gets an ``index`` entry (storage row of every transition) like TorchRL's buffers.
+        Writing, linking and excluding happen under the buffer's (re-entrant) replay lock, so a sampling
+        thread never sees a pad or pending row with a non-zero priority.
         """
+        with self._replay_lock:
+            return self._extend_frame_once(tensordicts, update_priority)
+
+    def _extend_frame_once(self, tensordicts: TensorDictBase, update_priority: bool | None) -> torch.Tensor:
         if not isinstance(tensordicts, TensorDictBase):
             raise TypeError(f"{type(self).__name__}.extend expects a TensorDict, got {type(tensordicts)}.")
         td = tensordicts
@@ -234,10 +243,14 @@ class FrameOncePrioritizedReplayBuffer(TensorDictPrioritizedReplayBuffer):
             else torch.full((n_rows,), -1, dtype=torch.int64)
         )
 
+        match_keys = self._match_keys(flat, set(self.image_keys) | set(PRIVATE_KEYS))
         end = done.clone()
         end[length - 1 :: length] = True  # end of every env row (and of the batch)
         if has_ids:
             end[:-1] |= traj[1:] != traj[:-1]
+        for key in match_keys:  # row i + 1 must start where row i ended, else cut the segment
+            same = flat.get(("next", *key))[:-1] == flat.get(key)[1:]
+            end[:-1] |= ~same.reshape(n_rows - 1, -1).all(-1).cpu()
         need_pad = done if has_ids else (done | end)
         start = torch.zeros(n_rows, dtype=torch.bool)
         start[0] = True
@@ -249,7 +262,6 @@ class FrameOncePrioritizedReplayBuffer(TensorDictPrioritizedReplayBuffer):
             raise ValueError(f"a batch of {n_out} rows (pads included) exceeds the capacity {self.capacity}.")
 
         # links to pending rows of earlier batches (read before this write may overwrite them)
-        match_keys = self._match_keys(flat, set(self.image_keys) | set(PRIVATE_KEYS))
         links = self._find_pending(flat, start.nonzero().squeeze(-1), traj, match_keys) if has_ids else []
 
         # rows to write: every transition, and a pad after each segment that needs one
@@ -304,9 +316,12 @@ class FrameOncePrioritizedReplayBuffer(TensorDictPrioritizedReplayBuffer):
 
     # ------------------------------------------------------------------ sampling
     def _sample(self, batch_size: int):
-        sampler = self.prioritized_sampler
+        with self._replay_lock:
+            return self._sample_frame_once(batch_size)
+
+    def _sample_frame_once(self, batch_size: int):
         n = len(self._storage)
-        if n == 0 or float(sampler._sum_tree.query(0, n)) <= 0:
+        if n == 0 or float(self.prioritized_sampler._sum_tree.query(0, n)) <= 0:
             raise RuntimeError(
                 "no sampleable transition yet: every stored row is a pad or waits for the next chunk of "
                 "its trajectory."
@@ -340,9 +355,10 @@ class FrameOncePrioritizedReplayBuffer(TensorDictPrioritizedReplayBuffer):
             priority = priority.reshape(()).expand(index.shape)
         priority = priority.reshape(index.shape[0], -1).amax(-1) if priority.ndim > 1 else priority
         priority = priority.reshape(index.shape)
-        keep = self._sampleable(index)
-        if keep.any():
-            super().update_priority(index[keep], priority[keep.to(priority.device)])
+        with self._replay_lock:
+            keep = self._sampleable(index)
+            if keep.any():
+                super().update_priority(index[keep], priority[keep.to(priority.device)])
 
     @property
     def num_transitions(self) -> int:
