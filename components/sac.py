@@ -184,6 +184,18 @@ def _mlp(in_features: int, out_features: int, hidden: Sequence[int]) -> MLP:
     )
 
 
+class _ActorHead(nn.Module):
+    """``MLP(*features) -> (loc, scale)``; the MLP concatenates several inputs (state-only SAC)."""
+
+    def __init__(self, mlp: nn.Module, params: TanhBoundedNormalParams) -> None:
+        super().__init__()
+        self.mlp = mlp
+        self.params = params
+
+    def forward(self, *features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.params(self.mlp(*features))
+
+
 @dataclass
 class SACModules:
     """What :func:`make_sac_modules` builds.
@@ -279,7 +291,7 @@ def make_sac_modules(
             feature_dim_from_spec(observation_spec[k], batch_ndim=batch_ndim) for k in state_keys
         )
 
-    actor_net = nn.Sequential(
+    actor_net = _ActorHead(
         _mlp(in_features, 2 * action_dim, hidden),
         TanhBoundedNormalParams(log_std_bounds=log_std_bounds, mapping=log_std_mapping),
     )

@@ -1,0 +1,328 @@
+"""Tests for peginsert.components.sac (thesis §2.1.6, §3.4, §3.5.1, Table A.1).
+
+Small models (4-channel CNN on 16x16 frames, 32-unit MLPs) and batches of 8 keep the file fast.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from mock_insertion_env import MockInsertionEnv
+from tensordict import TensorDict
+
+from peginsert.components.sac import (
+    NonFiniteLossError,
+    SACUpdater,
+    TanhBoundedNormalParams,
+    make_naive_sac_loss,
+    make_sac_modules,
+    make_sac_updater,
+)
+
+pytestmark = pytest.mark.filterwarnings("ignore:No target network updater:UserWarning")
+
+BATCH = 8
+SMALL = dict(image_channels=(4, 4, 4, 4), image_out=16, state_out=8, hidden=(32, 32))
+
+
+@pytest.fixture(scope="module")
+def env():
+    return MockInsertionEnv(image_shape=(16, 16), max_steps=100, seed=0)
+
+
+@pytest.fixture(scope="module")
+def batch_data(env):
+    torch.manual_seed(0)
+    td = env.rollout(BATCH, break_when_any_done=False)
+    td.set(("next", "reward"), torch.randn(BATCH, 1))
+    return td
+
+
+@pytest.fixture
+def batch(batch_data):
+    return batch_data.clone()
+
+
+def _modules(env, seed=0, **kw):
+    torch.manual_seed(seed)
+    return make_sac_modules(env.observation_spec, env.action_spec, **{**SMALL, **kw})
+
+
+def _updater(env, seed=0, **kw) -> tuple:
+    modules = _modules(env, seed)
+    return modules, make_sac_updater(modules, **kw)
+
+
+def _snapshot(tensors) -> list[torch.Tensor]:
+    return [t.detach().clone() for t in tensors]
+
+
+def _same(a, b) -> bool:
+    return all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+# ------------------------------------------------------------------------------------------ model
+
+
+def test_modules_shapes_and_policy(env):
+    modules = _modules(env)
+    assert modules.encoder.out_keys == ["embedding"]
+    assert modules.encoder_net.out_features == 2 * 16 + 3 * 8
+    assert len(modules.qvalue_nets) == 2
+    td = env.reset()
+    out = modules.policy(td.clone())
+    assert out["action"].shape == (4,)
+    assert out["action"].abs().max() <= 1.0
+    assert "embedding" not in out.keys()  # collection output (the replay data) stays raw
+    assert out["camera_0"].dtype == torch.uint8
+    # batched raw tensordicts work too
+    out = modules.policy(env.rollout(3, break_when_any_done=False).exclude("next"))
+    assert out["action"].shape == (3, 4)
+
+
+def test_state_only_modules_read_concatenated_state(env, batch):
+    torch.manual_seed(0)
+    modules = make_sac_modules(
+        env.observation_spec, env.action_spec, image_keys=(), use_encoder=False, hidden=(32, 32)
+    )
+    assert modules.encoder is None and modules.feature_keys == ["pose", "twist", "wrench"]
+    assert modules.actor.module[0].module.mlp[0].in_features == 18
+    stats = make_sac_updater(modules).update(batch)
+    assert math.isfinite(stats["loss_qvalue"])
+
+
+def test_alpha_init_and_target_entropy(env):
+    _, up = _updater(env)
+    assert up.loss.log_alpha.exp().item() == pytest.approx(0.01)
+    assert isinstance(up.loss.log_alpha, torch.nn.Parameter)
+    assert up.loss.target_entropy.item() == -2.0  # -dim(A)/2 for 4-d actions
+    assert up.loss.value_estimator.gamma.item() == pytest.approx(0.95)
+    assert up.target_updater.eps == pytest.approx(0.99)
+    assert up.alpha_optimizer.param_groups[0]["betas"] == (0.5, 0.999)
+    assert up.critic_optimizer.param_groups[0]["lr"] == pytest.approx(3e-4)
+    # the loss reads embeddings, not images
+    assert "camera_0" not in up.loss.in_keys and ("next", "embedding") in up.loss.in_keys
+
+
+@pytest.mark.parametrize("mapping", TanhBoundedNormalParams.MAPPINGS)
+def test_log_std_bounds(mapping):
+    head = TanhBoundedNormalParams(log_std_bounds=(-11.5, 1.6), mapping=mapping)
+    raw = torch.cat([torch.zeros(5, 4), torch.linspace(-1e4, 1e4, 20).reshape(5, 4)], dim=-1)
+    loc, scale = head(raw)
+    log_std = scale.log()
+    assert (log_std >= -11.5 - 1e-4).all() and (log_std <= 1.6 + 1e-4).all()
+    assert log_std.min() < -11 and log_std.max() > 1.5  # the range is actually used
+    with pytest.raises(ValueError):
+        TanhBoundedNormalParams(log_std_bounds=(1.0, -1.0))
+
+
+def test_actor_scale_bounded_for_extreme_embeddings(env):
+    modules = _modules(env)
+    td = TensorDict({"embedding": 1e3 * torch.randn(64, modules.encoder_net.out_features)}, [64])
+    out = modules.actor(td)
+    assert (out["scale"].log() >= -11.5 - 1e-4).all() and (out["scale"].log() <= 1.6 + 1e-4).all()
+
+
+# ------------------------------------------------------------------------------------------ encode once
+
+
+def test_encoder_called_exactly_twice_per_update(env, batch):
+    modules, up = _updater(env)
+    calls = []
+    modules.encoder_net.register_forward_hook(lambda mod, args, out: calls.append(args[0].shape[0]))
+    s1 = up.update(batch)
+    assert not s1["actor_updated"] and calls == [BATCH, BATCH]  # obs, next obs
+    calls.clear()
+    s2 = up.update(batch)
+    assert s2["actor_updated"] and calls == [BATCH, BATCH]
+
+
+def test_naive_composition_re_encodes(env, batch):
+    modules = _modules(env)
+    naive = make_naive_sac_loss(modules)
+    calls = []
+    modules.encoder_net.register_forward_hook(lambda *a: calls.append(1))
+    naive(batch)
+    assert len(calls) > 2  # actor(obs), actor(next), critics(obs), targets(next), critics in actor loss
+
+
+def test_encode_once_equals_naive_losses(env, batch):
+    modules, up = _updater(env)
+    naive = make_naive_sac_loss(modules)
+    torch.manual_seed(123)
+    ours = up.compute_losses(batch, actor=True)
+    ref_td = batch.clone()
+    torch.manual_seed(123)
+    ref = naive(ref_td)
+    for key in ("loss_qvalue", "loss_actor", "loss_alpha", "entropy", "alpha"):
+        torch.testing.assert_close(ours[key], ref[key], rtol=1e-5, atol=1e-6, msg=key)
+    torch.testing.assert_close(ours["td_error"], ref_td["td_error"], rtol=1e-5, atol=1e-6)
+    assert ours["td_error"].shape == (BATCH,)
+
+
+# ------------------------------------------------------------------------------------------ gradients
+
+
+def _grads(loss, params):
+    return torch.autograd.grad(loss, params, allow_unused=True, retain_graph=True)
+
+
+def test_actor_gradient_stops_at_encoder(env, batch):
+    modules, up = _updater(env)
+    enc = list(modules.encoder_net.parameters())
+    actor = up.actor_params
+    losses = up.compute_losses(batch, actor=True)
+    assert losses["loss_actor"].requires_grad
+    for term in ("loss_actor",):
+        assert all(g is None or not g.any() for g in _grads(losses[term], enc)), term
+        assert any(g is not None and g.abs().sum() > 0 for g in _grads(losses[term], actor))
+    assert not losses["loss_alpha"].requires_grad or all(
+        g is None for g in _grads(losses["loss_alpha"], enc + actor)
+    )
+    critic_enc = _grads(losses["loss_qvalue"], enc)
+    assert sum(int(g is not None and g.abs().sum() > 0) for g in critic_enc) > len(enc) // 2
+    # the critic loss does not train the actor (next actions are drawn under no_grad)
+    assert all(g is None for g in _grads(losses["loss_qvalue"], actor))
+
+
+def test_encoder_grads_after_update_come_from_critic_only(env, batch):
+    """After a full actor update, the encoder's .grad equals the critic loss' gradient alone."""
+    modules, up = _updater(env)
+    enc = list(modules.encoder_net.parameters())
+    up.update(batch)  # update 1: critic only
+    before = [p.detach().clone() for p in enc]
+    torch.manual_seed(7)
+    ref = up.compute_losses(batch, actor=True)
+    expected = _grads(ref["loss_qvalue"], enc)
+    torch.manual_seed(7)
+    up.critic_optimizer.step = lambda *a, **k: None  # keep the parameters to compare the grads
+    up.update(batch)  # update 2: critic + actor + alpha, one backward of the sum
+    assert _same(before, [p.detach() for p in enc])
+    for p, g in zip(enc, expected, strict=True):
+        torch.testing.assert_close(p.grad, torch.zeros_like(p) if g is None else g, rtol=1e-5, atol=1e-7)
+
+
+# ------------------------------------------------------------------------------------------ update
+
+
+def test_update_moves_params_and_targets_by_tau(env, batch):
+    modules, up = _updater(env)
+    loss = up.loss
+    online = list(loss.qvalue_network_params.values(True, True))
+    target = list(loss.target_qvalue_network_params.values(True, True))
+    assert _same(online, target)  # targets start as copies
+    enc_before = _snapshot(modules.encoder_net.parameters())
+    online_before = _snapshot(online)
+    target_before = _snapshot(target)
+    stats = up.update(batch)
+    assert all(math.isfinite(v) for k, v in stats.items() if k.startswith("loss"))
+    assert not _same(online_before, online) and not _same(enc_before, modules.encoder_net.parameters())
+    for old_t, new_t, new_o in zip(target_before, target, online, strict=True):
+        assert torch.equal(new_t, torch.lerp(old_t, new_o.detach(), 0.01))  # SoftUpdate's formula
+        torch.testing.assert_close(new_t, 0.99 * old_t + 0.01 * new_o.detach(), rtol=0, atol=1e-7)
+    # td_error is written back for prioritized replay
+    assert batch["td_error"].shape == (BATCH,) and torch.equal(batch["td_error"], stats["td_error"])
+
+
+def test_actor_and_alpha_updated_every_second_update(env, batch):
+    modules, up = _updater(env)
+    actor_before = _snapshot(modules.actor.parameters())
+    alpha_before = up.loss.log_alpha.detach().clone()
+    s1 = up.update(batch)
+    assert not s1["actor_updated"] and "loss_actor" not in s1
+    assert _same(actor_before, modules.actor.parameters())
+    assert torch.equal(alpha_before, up.loss.log_alpha.detach())
+    s2 = up.update(batch)
+    assert s2["actor_updated"] and math.isfinite(s2["loss_actor"])
+    assert not _same(actor_before, modules.actor.parameters())  # the collection policy sees it too
+    assert not torch.equal(alpha_before, up.loss.log_alpha.detach())
+    assert [up.update(batch)["actor_updated"] for _ in range(4)] == [False, True, False, True]
+
+
+def test_non_finite_loss_raises_naming_the_term(env, batch):
+    modules, up = _updater(env)
+    before = _snapshot(modules.encoder_net.parameters())
+    batch.set(("next", "reward"), torch.full((BATCH, 1), float("nan")))
+    with pytest.raises(NonFiniteLossError, match="loss_qvalue"):
+        up.update(batch)
+    assert _same(before, modules.encoder_net.parameters()) and up.num_updates == 0
+
+
+def test_non_finite_actor_term_is_named(env, batch, monkeypatch):
+    _, up = _updater(env)
+    up.update(batch)
+    orig = up.loss.actor_loss
+
+    def nan_actor(td):
+        value, meta = orig(td)
+        return value * float("nan"), meta
+
+    monkeypatch.setattr(up.loss, "actor_loss", nan_actor)
+    with pytest.raises(NonFiniteLossError, match="loss_actor"):
+        up.update(batch)
+
+
+def test_gradient_clipping(env, batch):
+    _, up = _updater(env, max_grad_norm=1e-3)
+    up.update(batch)
+    stats = up.update(batch)
+    assert stats["grad_norm_critic"] > 0 and stats["grad_norm_actor"] >= 0
+
+
+def test_determinism_20_updates(env, batch):
+    def run():
+        modules, up = _updater(env, seed=3)
+        torch.manual_seed(4)
+        for _ in range(20):
+            up.update(batch.clone())
+        return _snapshot([*up.loss.parameters(), *modules.encoder_net.parameters()]) + _snapshot(
+            up.loss.target_qvalue_network_params.values(True, True)
+        )
+
+    assert _same(run(), run())
+
+
+def test_prioritized_replay_roundtrip(env, batch):
+    from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer
+
+    _, up = _updater(env)
+    rb = TensorDictPrioritizedReplayBuffer(
+        alpha=0.6, beta=0.4, storage=LazyTensorStorage(32), batch_size=BATCH, priority_key="td_error"
+    )
+    rb.extend(batch)
+    sample = rb.sample()
+    assert isinstance(up, SACUpdater)
+    up.update(sample)  # priority weights present: SACLoss weights the losses with them
+    rb.update_tensordict_priority(sample)
+
+
+# ------------------------------------------------------------------------------------------ bench
+
+
+def test_bench_learner_smoke(capsys):
+    path = Path(__file__).resolve().parents[1] / "scripts" / "bench_learner.py"
+    spec = importlib.util.spec_from_file_location("bench_learner", path)
+    bench = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = bench  # dataclasses resolve annotations through sys.modules
+    try:
+        spec.loader.exec_module(bench)
+    finally:
+        sys.modules.pop(spec.name, None)
+    argv = "--json --updates 1 --warmup 1 --batch 8 --image-size 16 --channels cpu --specs synthetic"
+    bench.main(argv.split())
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for key in (
+        "sac_state_updates_per_s",
+        "sac_pixels_updates_per_s",
+        "sac_pixels_naive_updates_per_s",
+        "encode_once_speedup",
+    ):
+        assert result[key] > 0, key
+    assert result["channels"] == "cpu" and result["batch"] == 8 and result["image_size"] == 16
+    assert {"threads", "device"} <= result.keys()
