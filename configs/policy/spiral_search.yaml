@@ -2,8 +2,8 @@
 # theta_n = n * angle_step_rad, r_n = radius_step_mm * theta_n; z force-controlled at 2 N.
 _target_: peginsert.components.baselines.SpiralSearch
 _partial_: true
-angle_step_rad: 0.3
-radius_step_mm: 0.06
+angle_step_rad: 0.5
+radius_step_mm: 0.25
 force_target_n: 2.0
 force_kp: 0.5
 force_ki: 0.5

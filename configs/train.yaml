@@ -1,0 +1,29 @@
+# python scripts/train.py pipeline=sac_cpu env.part=part1 seed=0        (one run)
+# python scripts/train.py -m pipeline=sac_state seed=0,1,2,3,4          (a sweep; then scripts/report.py)
+defaults:
+  - env: train
+  - model: sac_cpu
+  - loss: sac
+  - buffer: prioritized
+  - collector: apex
+  - logger: default
+  - eval: default
+  - train: default
+  - pipeline: sac_cpu   # a preset: selects model/buffer options and sets env/train values
+  - _self_
+
+seed: 0
+threads: 1          # torch threads of the learner (the actor process steps the env on the other core)
+progress: true
+resume: null        # a checkpoint path, or "auto": this run directory's checkpoints/last.pt if present
+report:
+  baselines_dir: outputs/baselines/part1_pcb1   # eval.csv files of `make baselines`, shown next to the agent
+
+hydra:
+  run:
+    dir: outputs/train/${pipeline.name}/${env.part}/seed${seed}_${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/train/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${pipeline.name}_seed${seed}_${hydra.job.num}
+  job:
+    chdir: false

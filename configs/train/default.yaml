@@ -1,0 +1,7 @@
+total_env_steps: 30000
+learning_starts: 400               # thesis: learning starts at 400 samples
+updates_per_batch: 10              # gradient updates per 10-transition rollout
+log_every_env_steps: 500
+checkpoint_every_env_steps: 5000
+save_buffer: false                 # true: the replay buffer is checkpointed too (resume with its data)
+success_window: 50                 # episodes in the rolling training success rate

@@ -1,0 +1,95 @@
+"""The declarative `sac` pipeline: env + model + loss + buffer + collector + logger + evaluation.
+
+Every object comes from its config group (`_target_` + `_partial_`); shapes come from the env specs
+at run time. Outputs go to the run directory: `logs/` (TorchRL CSV + TensorBoard), `checkpoints/`,
+`history.json` (the learning curve), `eval.csv`/`eval.md`/`eval.png` (all 7 test cases) and
+`report.md` (with the baselines' rows when `report.baselines_dir` holds their eval.csv files).
+
+Why not TorchRL's `trainers.algorithms.sac` trainer: it builds SACLoss over the plain composition
+(each network re-encodes the images: 4x the encoder cost, and actor gradients reach the encoder), and
+it has no hook for the frame-once prioritized buffer or Ape-X weight pushes every 10 env steps. The
+pieces it would configure (SACLoss, SoftUpdate, collectors, PER, loggers) are used here directly.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import random
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from peginsert.envs import make_env
+from peginsert.pipelines.collection import make_collector
+from peginsert.pipelines.evaluation import evaluate, plot_test_cases, write_csv, write_markdown_table
+from peginsert.pipelines.loggers import RunLoggers
+from peginsert.pipelines.offpolicy import OffPolicyLoop
+from peginsert.pipelines.report import write_run_report
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def build(cfg: DictConfig, run_dir: Path):
+    """Env factory, SAC modules, updater, buffer, collector and learner loop from `cfg`."""
+    torch.set_num_threads(int(cfg.threads))
+    seed_everything(int(cfg.seed))
+    env_kwargs = OmegaConf.to_container(cfg.env, resolve=True)
+    env_factory = functools.partial(make_env, **env_kwargs, seed=int(cfg.seed), device="cpu")
+    probe = env_factory()
+    modules = instantiate(cfg.model)(probe.observation_spec, probe.action_spec)
+    probe.close()
+    updater = instantiate(cfg.loss)(modules)
+    buffer = instantiate(cfg.buffer)
+    collector = make_collector(env_factory, modules.policy, **OmegaConf.to_container(cfg.collector, resolve=True))
+    collector.set_seed(int(cfg.seed))
+    loggers = RunLoggers(run_dir, exp_name=str(cfg.pipeline.name), backends=list(cfg.logger.backends))
+    checkpointed = {"loss": updater.loss}
+    if modules.encoder is not None:
+        checkpointed["encoder"] = modules.encoder
+    loop = OffPolicyLoop(collector=collector, buffer=buffer, updater=updater, modules=checkpointed, loggers=loggers,
+                         run_dir=run_dir, config=OmegaConf.to_container(cfg, resolve=True),
+                         progress=bool(cfg.progress), **OmegaConf.to_container(cfg.train, resolve=True))
+    return modules, loop, env_kwargs
+
+
+def final_evaluation(cfg: DictConfig, policy, env_kwargs: dict[str, Any], run_dir: Path) -> list[dict]:
+    """The harness of scripts/evaluate.py on the trained policy (deterministic actions)."""
+    eval_env = {k: env_kwargs[k] for k in ("pixels", "image_size", "grasp_noise_mm", "grasp_noise_deg")
+                if k in env_kwargs}
+    policy.eval()
+    rows = evaluate(lambda env: policy, parts=list(cfg.eval.parts or [env_kwargs["part"]]),
+                    boards=list(cfg.eval.boards or [env_kwargs.get("board")]),
+                    test_cases=list(cfg.eval.test_cases), trials=int(cfg.eval.trials), seed=int(cfg.eval.seed),
+                    env_kwargs=eval_env, method_name=str(cfg.pipeline.name), progress=bool(cfg.progress))
+    write_csv(rows, run_dir / "eval.csv")
+    write_markdown_table(rows, run_dir / "eval.md")
+    plot_test_cases(rows, run_dir / "eval.png")
+    return rows
+
+
+def train(cfg: DictConfig, run_dir: str | Path) -> dict:
+    """Train, checkpoint, evaluate on the test cases and write the report; returns the summary."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    modules, loop, env_kwargs = build(cfg, run_dir)
+    if cfg.resume:
+        path = loop.checkpoint_path if cfg.resume == "auto" else Path(cfg.resume)
+        if path.exists() or cfg.resume != "auto":
+            loop.resume(path)
+    summary = loop.run()
+    (run_dir / "history.json").write_text(json.dumps(loop.history))
+    rows = final_evaluation(cfg, modules.policy, env_kwargs, run_dir) if cfg.eval.trials > 0 else []
+    summary = {k: float(v) for k, v in summary.items()}
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_run_report(run_dir, name=str(cfg.pipeline.name), history=loop.history, rows=rows, summary=summary,
+                     baselines_dir=cfg.report.baselines_dir)
+    return summary

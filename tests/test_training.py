@@ -1,0 +1,109 @@
+"""The SAC training pipeline: one smoke test per preset, determinism, exact resume, failure handling."""
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
+
+from peginsert.pipelines.evaluation import COLUMNS, load_rows
+from peginsert.pipelines.sac import build, train
+
+CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
+SMALL = ["progress=false", "eval.trials=2", "eval.test_cases=[1,2]", "train.log_every_env_steps=100",
+         "train.learning_starts=100", "collector.init_random_frames=100", "model.hidden=[64,64]",
+         "report.baselines_dir=null"]
+
+
+def config(*overrides):
+    with initialize_config_dir(config_dir=CONFIGS, version_base=None):
+        return compose(config_name="train", overrides=[*SMALL, *overrides])
+
+
+def test_sac_state_pipeline_smoke(tmp_path):
+    cfg = config("pipeline=sac_state", "collector=sync", "train.total_env_steps=300",
+                 "train.updates_per_batch=2")
+    summary = train(cfg, tmp_path)
+    assert summary["env_steps"] == 300 and summary["updates"] == 2 * 21
+    rows = load_rows(tmp_path / "eval.csv")
+    assert [r["test_case"] for r in rows] == [1, 2] and set(rows[0]) == set(COLUMNS)
+    for name in ("report.md", "eval.md", "eval.png", "learning_curve.png", "history.json", "checkpoints/last.pt"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    assert list((tmp_path / "logs").rglob("*.csv")), "TorchRL CSV logs"
+    assert list((tmp_path / "logs").rglob("events.out.tfevents*")), "TensorBoard logs"
+    history = json.loads((tmp_path / "history.json").read_text())
+    assert history[-1]["env_steps"] == 300 and "train/success_rate" in history[-1]
+
+
+def test_sac_cpu_pipeline_with_cameras_smoke(tmp_path):
+    cfg = config("pipeline=sac_cpu", "collector=sync", "env.image_size=16", "model.image_channels=[4,4,4,4]",
+                 "train.total_env_steps=150", "train.updates_per_batch=1", "eval.test_cases=[1]",
+                 "eval.trials=1", "buffer.batch_size=8")
+    summary = train(cfg, tmp_path)
+    assert summary["updates"] == 6
+    assert (tmp_path / "eval.csv").exists()
+
+
+def test_async_apex_collection_smoke(tmp_path):
+    cfg = config("pipeline=sac_state", "collector=apex", "train.total_env_steps=250", "eval.trials=0")
+    summary = train(cfg, tmp_path)
+    assert summary["env_steps"] >= 250 and summary["updates"] > 0
+
+
+def _params(loop):
+    return torch.cat([p.detach().flatten() for m in loop.modules.values() for p in m.parameters()])
+
+
+def _learner(tmp_path, *overrides):
+    cfg = config("pipeline=sac_state", "collector=sync", "eval.trials=0", *overrides)
+    return build(cfg, Path(tmp_path))[1]
+
+
+def test_same_seed_same_first_500_updates(tmp_path):
+    overrides = ("train.total_env_steps=600", "train.updates_per_batch=10", "seed=3")
+    a = _learner(tmp_path / "a", *overrides)
+    assert a.run()["updates"] == 510
+    b = _learner(tmp_path / "b", *overrides)  # built after a ran: the seed alone must fix everything
+    assert b.run()["updates"] == 510
+    assert torch.equal(_params(a), _params(b))
+    c = _learner(tmp_path / "c", "train.total_env_steps=600", "train.updates_per_batch=10", "seed=4")
+    c.run()
+    assert not torch.equal(_params(a), _params(c))
+
+
+def test_resume_reproduces_the_next_updates_exactly(tmp_path):
+    overrides = ("train.total_env_steps=300", "train.updates_per_batch=5", "train.save_buffer=true")
+    original = _learner(tmp_path / "run", *overrides)
+    original.run()  # ends with a checkpoint holding models, optimizers, buffer, RNG, counters
+
+    def next_updates(loop, n=20):
+        for _ in range(n):
+            batch = loop.buffer.sample()
+            loop.updater.update(batch)
+            loop.buffer.update_tensordict_priority(batch)
+        return _params(loop)
+
+    expected = next_updates(original)
+    resumed = _learner(tmp_path / "other", *overrides, "seed=99")  # fresh objects, other seed
+    resumed.resume(original.checkpoint_path)
+    assert resumed.counters["env_steps"] == 300 and resumed.updater.num_updates == original.updater.num_updates - 20
+    assert torch.equal(next_updates(resumed), expected)
+
+
+def test_non_finite_loss_stops_the_run_naming_the_term_after_saving(tmp_path):
+    loop = _learner(tmp_path, "train.total_env_steps=300")
+    qnet_params = loop.updater.loss.qvalue_network_params
+    with torch.no_grad():
+        next(iter(qnet_params.values(include_nested=True, leaves_only=True))).fill_(float("nan"))
+    with pytest.raises(FloatingPointError, match="loss_qvalue"):
+        loop.run()
+    assert loop.checkpoint_path.exists()
+
+
+def test_bad_override_is_a_clear_error():
+    with pytest.raises(ConfigCompositionException, match="prt"):
+        config("env.prt=part1")
+    with pytest.raises(ConfigCompositionException, match="sac_gpu"):
+        config("pipeline=sac_gpu")
