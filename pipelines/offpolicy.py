@@ -99,7 +99,8 @@ class OffPolicyLoop:
             self.counters["env_steps"]
         bar = tqdm(total=self.total_env_steps, initial=self.counters["env_steps"], desc="train",
                    disable=not self.progress, dynamic_ncols=True)
-        update_time, session_updates, last_log_time, stats = 0.0, 0, time.time(), {}
+        update_time, session_updates, last_log_time = 0.0, 0, time.time()
+        stats = collections.defaultdict(list)  # loss terms of the updates since the last log row
         try:
             for data in self.collector:
                 if not torch.isfinite(data.get("action")).all():
@@ -115,10 +116,13 @@ class OffPolicyLoop:
                     for _ in range(self.updates_per_batch):
                         batch = self.buffer.sample()
                         try:
-                            stats = self.updater.update(batch)
+                            out = self.updater.update(batch)
                         except FloatingPointError:
                             self.save()
                             raise
+                        for key, value in out.items():
+                            if isinstance(value, float):
+                                stats[key].append(value)
                         self.buffer.update_tensordict_priority(batch)
                         self.counters["updates"] += 1
                         session_updates += 1
@@ -135,7 +139,8 @@ class OffPolicyLoop:
                            # env steps per wall-clock second; learner updates per second spent updating
                            "speed/env_steps_per_s": (steps - last_log) / max(now - last_log_time, 1e-9),
                            "speed/updates_per_s": session_updates / update_time if update_time else 0.0}
-                    row.update({f"loss/{k}": v for k, v in stats.items() if isinstance(v, float)})
+                    row.update({f"loss/{k}": sum(v) / len(v) for k, v in stats.items() if v})
+                    stats.clear()
                     self.history.append(row)
                     self.loggers.log_scalars({k: v for k, v in row.items() if k != "env_steps"}, step=steps)
                     bar.set_postfix(success=f"{row['train/success_rate']:.2f}",

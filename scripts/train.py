@@ -10,6 +10,7 @@ import os
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.utils import get_method
 from omegaconf import DictConfig
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control is imported by the env
@@ -17,8 +18,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control is imported by th
 
 @hydra.main(config_path="../configs", config_name="train", version_base=None)
 def main(cfg: DictConfig) -> None:
-    from peginsert.pipelines.sac import train
-
+    train = get_method(cfg.pipeline.entry)  # e.g. peginsert.pipelines.sac.train
     summary = train(cfg, HydraConfig.get().runtime.output_dir)
     print({k: round(v, 3) for k, v in summary.items()})
 

@@ -4,6 +4,7 @@ defaults:
   - override /model: sac
 pipeline:
   name: sac
+  entry: peginsert.pipelines.sac.train
 env:
   pixels: true
   image_size: 128

@@ -4,6 +4,7 @@ defaults:
   - override /model: sac_cpu
 pipeline:
   name: sac_cpu
+  entry: peginsert.pipelines.sac.train
 env:
   pixels: true
   image_size: 64

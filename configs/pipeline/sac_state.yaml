@@ -5,8 +5,9 @@ defaults:
   - override /buffer: prioritized_state
 pipeline:
   name: sac_state
+  entry: peginsert.pipelines.sac.train
 env:
   pixels: false
 train:
-  total_env_steps: 20000
+  total_env_steps: 12000
   updates_per_batch: 5

@@ -1,0 +1,626 @@
+r"""MVDeepMDP ELBO (thesis eq. 4.12-4.15, 4.19, 4.20) as a TorchRL ``LossModule``, and the update loop.
+
+Objective (maximised in the thesis, eq. 4.14): :math:`\mathcal J_M = \mathcal J_{REW} - \beta\,\mathcal J_{DYN}`.
+This module returns the *minimisation* objective :math:`-\mathcal J_M` split into ``loss_*`` terms whose
+sum is :math:`-\mathcal J_M` (TorchRL convention: a trainer sums every ``loss_*`` entry)::
+
+    loss_reward_views   = 1/M sum_i E_b[ -log p(r_t | z_t^i, a_t) ],      z_t^i ~ q_i(.|x_t^i)      (4.13, views)
+    loss_reward_joint   =       E_b[ -log p(r_t | z_t^joint, a_t) ],      z_t^joint ~ q(.|X_t)     (4.13, joint)
+    loss_dynamics_views = beta * 1/M sum_i E_b[ KL(q_i(z_{t+1}^i | x_{t+1}^i) || p_i(z_{t+1}^i | z_t^i, a_t)) ]  (4.12)
+    loss_dynamics_joint = beta * E_b[ KL(q(z_{t+1}^joint | X_{t+1}) || p(z_{t+1}^joint | Z_t, a_t)) ]          (4.12)
+
+``-log p(r | .) = 0.5 ((r - f_r)/0.2)^2 + log 0.2 + 0.5 log 2 pi`` (Gaussian NLL, sigma 0.2, constants kept);
+KLs are closed-form diagonal-Gaussian KLs summed over the 128 latent dims; ``E_b`` is the batch mean.
+
+Conditioning. Eq. 4.12 prints the posterior as :math:`q(\mathbf z_{t+1}^i\mid\mathbf x_t^i)` (and
+:math:`q(\mathbf z_{t+1}^{joint}\mid\mathbf X_t)`, again in 4.15, 4.19, 4.20). Read literally that is
+not an encoder output (the encoders map :math:`\mathbf x_t \mapsto \mathbf z_t`); the only posterior of
+:math:`\mathbf z_{t+1}` in the model is the encoder applied to the *next* observation, as in DeepMDP /
+DBC, where the latent transition is fitted to the embedding of :math:`s_{t+1}`. We therefore use
+:math:`q_i(\mathbf z_{t+1}^i\mid\mathbf x_{t+1}^i)` and :math:`q(\mathbf z_{t+1}^{joint}\mid\mathbf X_{t+1})`
+(same encoders and encoder-side fusion, applied to ``("next", obs)``), and read the typeset ``x_t`` as a
+typo for ``x_{t+1}``.
+
+Stop-gradient (``detach_next_posterior=True``, default). The posterior side (from ``x_{t+1}``) of each KL
+is a *target*: it is computed under ``no_grad`` and gradients reach only the prior side, i.e. the
+transition models, the joint-transition fusion and, through the reparameterised samples ``z_t``, the
+encoders and the encoder fusion at time ``t``. This is the DBC convention
+(``diff = (mu_pred - next_h.detach()) / sigma_pred``, Zhang et al. 2021) and the usual latent
+self-prediction target (SPR, DeepMDP-style): without it the cheapest way to shrink the KL is to move the
+posterior towards the prior, i.e. make all encodings constant, which nothing prevents in the
+``no_reward`` ablation (eq. 4.12 only). It also means the next-observation encoder pass needs no
+backward, so one graph-carrying encoder forward (obs) + one ``no_grad`` forward (next obs) serve the
+ELBO and SAC. ``detach_next_posterior=False`` gives the textbook ELBO gradient on both sides (the next
+pass then keeps its graph; SAC's target still uses it without gradient, since SACLoss computes the target
+under ``no_grad``).
+
+Variants:
+
+* PoE, NaiveMean: Gaussian, same terms as gPoE.
+* MoE (eq. 4.15): ``J_MoE = 1/M sum_i ( E_{z_t^i~q_i}[log p(r|z_t^i,a)] - KL(q_i(z_{t+1}|x_{t+1}^i) || p_i(z_{t+1}|z_t^i,a)) )``.
+  With uniform mixture weights and the stratified estimator (``UniformMixture.stratified_rsample``: one
+  reparameterised sample per expert), the reward expectation under the mixture equals the mean over
+  experts, and the KL of two mixtures (no closed form) is replaced, as in eq. 4.15, by the per-expert
+  KLs between the i-th posterior component and the i-th component of the joint-transition mixture. So
+  eq. 4.15 *is* the joint objective and there are no separate view terms: the output has
+  ``loss_reward_joint`` and ``loss_dynamics_joint`` only (``no_views`` changes nothing for MoE).
+  With the feed-forward joint transition (MoE + eq. 4.20) the KL from the mixture to the Gaussian prior is
+  the stratified Monte-Carlo estimate ``1/M sum_i [log q_MoE(z^i) - log p(z^i)]``, ``z^i ~ q_i(.|x_{t+1}^i)``.
+* ``no_reward`` (§4.5.1): only eq. 4.12, no ``loss_reward_*`` entries.
+* ``no_views`` (eq. 4.19): only the joint terms, no ``*_views`` entries. With the gPoE joint transition
+  the unimodal transition models still receive gradient (the joint prior is built from them).
+* ``no_joint_gpoe`` (eq. 4.20): the joint prior is the model's feed-forward ``joint_transition``
+  ``p(z_{t+1}^joint | z_t^joint, a_t)``; needs a model built with ``joint_transition="feedforward"``.
+
+Diagnostics (detached, not ``loss_*``): ``elbo`` (= J_M estimate = -sum of the loss terms), ``kl_views``,
+``kl_joint`` (unweighted), ``kl_<modality>``, ``std_<modality>`` (mean encoder std at ``t``),
+``std_joint``, ``prior_std_joint``, and for GPoE ``weight_<modality>`` (mean encoder gPoE weight over
+batch and latent dims, sums to 1 over modalities) and ``transition_weight_<modality>`` (joint-transition
+gPoE).
+
+Update (Algorithm 7), :class:`MVDeepMDPUpdater`::
+
+    0. represent: encode obs (graph) and next obs (no_grad by default) once -> z_joint, ("next", z_joint), ...
+    1. critic (line 12): SACLoss.qvalue_v2_loss on z_joint (target from ("next", z_joint), no_grad)
+    2. model  (line 13): ELBO above on the same representation;
+       one backward of loss_qvalue + sum(loss_*); Adam step on the critic heads, AdamW(3e-4, wd 0.01)
+       step on Phi (encoders, fusions, transitions, reward decoder). The encoders receive the ELBO
+       gradient and (``critic_trains_representation=True``, SAC-AE/DBC/§3.4 style) the critic gradient.
+    3. actor  (line 14), every ``actor_update_every`` updates: SACLoss.actor_loss on a *detached* z_joint
+       with the already-updated critic (SAC-AE: no actor gradient into Phi)
+    4. alpha  (line 15): alpha loss from the actor's log-prob
+    5. target (line 16): SoftUpdate(tau=0.01) of the target critics, every update.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictSequential
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.data import Composite, Unbounded
+from torchrl.objectives import LossModule, SoftUpdate
+
+from .fusion import GPoE
+from .mvdeepmdp import MVDeepMDP, diag_gaussian_kl, read_latent_state, write_latent_state
+
+__all__ = [
+    "MVDEEPMDP_DEFAULTS",
+    "MVDeepMDPLoss",
+    "MVDeepMDPUpdater",
+    "make_mvdeepmdp_updater",
+    "make_representation_optimizer",
+]
+
+#: Thesis Table A.2 values used as defaults.
+MVDEEPMDP_DEFAULTS: dict[str, object] = {
+    "beta": 1.0,
+    "reward_std": 0.2,
+    "latent_dim": 128,
+    "lr": 3e-4,
+    "betas": (0.9, 0.999),
+    "weight_decay": 0.01,
+}
+
+
+class MVDeepMDPLoss(LossModule):
+    """Negative MVDeepMDP ELBO (eq. 4.12-4.14; MoE eq. 4.15; ablations eq. 4.19/4.20).
+
+    Input: a transition batch ``[B]`` with the observation keys (``model.in_keys``), ``action`` and
+    ``("next", obs)``, ``("next", "reward")``. If ``z_joint`` is already present (written by
+    :meth:`represent`, e.g. by :class:`MVDeepMDPUpdater` so SAC uses the same forward), the stored
+    representation is reused; otherwise :meth:`represent` runs first.
+
+    Args:
+        model: the :class:`~peginsert.components.mvdeepmdp.MVDeepMDP`.
+        beta: KL weight (1.0).
+        no_reward: drop eq. 4.13 (ablation 1 of §4.5).
+        no_views: drop the unimodal terms (eq. 4.19).
+        no_joint_gpoe: feed-forward joint transition (eq. 4.20). None = infer from the model
+            (``model.joint_transition_type == "feedforward"``); an explicit value must agree with it.
+        detach_next_posterior: stop-gradient on the posterior (next-observation) side of every KL
+            (see the module docstring).
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable tensordict keys (``loss.set_keys(z_joint="embedding")``).
+
+        Attributes:
+            action: action ``[B, A]``. Defaults to ``"action"``.
+            reward: reward, read at ``("next", reward)``, ``[B, 1]`` or ``[B]``. Defaults to ``"reward"``.
+            z_joint: joint latent sample read by SAC, written at the root and under ``"next"``.
+                Defaults to ``"z_joint"``.
+            z_views, view_loc, view_scale, view_embedding: per-modality samples / posterior
+                params / embeddings, ``[B, M, D]`` / ``[B, M, E]``.
+            joint_loc, joint_scale: fused posterior params ``[B, D]``.
+        """
+
+        action: NestedKey = "action"
+        reward: NestedKey = "reward"
+        z_joint: NestedKey = "z_joint"
+        z_views: NestedKey = "z_views"
+        view_loc: NestedKey = "view_loc"
+        view_scale: NestedKey = "view_scale"
+        view_embedding: NestedKey = "view_embedding"
+        joint_loc: NestedKey = "joint_loc"
+        joint_scale: NestedKey = "joint_scale"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+
+    def __init__(
+        self,
+        model: MVDeepMDP,
+        *,
+        beta: float = 1.0,
+        no_reward: bool = False,
+        no_views: bool = False,
+        no_joint_gpoe: bool | None = None,
+        detach_next_posterior: bool = True,
+    ) -> None:
+        super().__init__()
+        feedforward = model.joint_transition_type == "feedforward"
+        if no_joint_gpoe is None:
+            no_joint_gpoe = feedforward
+        if bool(no_joint_gpoe) != feedforward:
+            raise ValueError(
+                f"no_joint_gpoe={no_joint_gpoe} but the model's joint transition is "
+                f"{model.joint_transition_type!r}; build the model with "
+                f"joint_transition={'feedforward' if no_joint_gpoe else 'fusion'!r}"
+            )
+        if not beta >= 0:
+            raise ValueError(f"beta must be >= 0, got {beta}")
+        self.model = model
+        self.beta = float(beta)
+        self.no_reward = bool(no_reward)
+        self.no_views = bool(no_views)
+        self.no_joint_gpoe = bool(no_joint_gpoe)
+        self.detach_next_posterior = bool(detach_next_posterior)
+        self._in_keys = None
+        self._out_keys = None
+
+    # ------------------------------------------------------------------ keys
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        self._in_keys = None
+        self._out_keys = None
+
+    @property
+    def _state_keys(self) -> dict[str, NestedKey]:
+        k = self.tensor_keys
+        return {
+            "view_loc": k.view_loc,
+            "view_scale": k.view_scale,
+            "view_embedding": k.view_embedding,
+            "z_views": k.z_views,
+            "joint_loc": k.joint_loc,
+            "joint_scale": k.joint_scale,
+            "z_joint": k.z_joint,
+        }
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        if self._in_keys is None:
+            obs = self.model.in_keys
+            self._in_keys = [
+                *obs,
+                *[("next", k) for k in obs],
+                self.tensor_keys.action,
+                ("next", self.tensor_keys.reward),
+            ]
+        return self._in_keys
+
+    @property
+    def _views_in_objective(self) -> bool:
+        return not (self.no_views or self.model.is_mixture)
+
+    @property
+    def loss_keys(self) -> list[str]:
+        """The ``loss_*`` entries this configuration produces (their sum is -J_M)."""
+        keys = []
+        if not self.no_reward:
+            keys += (["loss_reward_views"] if self._views_in_objective else []) + ["loss_reward_joint"]
+        keys += (["loss_dynamics_views"] if self._views_in_objective else []) + ["loss_dynamics_joint"]
+        return keys
+
+    @property
+    def out_keys(self) -> list[str]:
+        if self._out_keys is None:
+            mods = self.model.in_keys
+            keys = [*self.loss_keys, "elbo", "kl_joint", "std_joint", "prior_std_joint"]
+            if self._views_in_objective or self.model.is_mixture:
+                keys.append("kl_views")
+            if self._views_in_objective or self.model.is_mixture or not self.no_joint_gpoe:
+                keys += [f"kl_{m}" for m in mods]
+            keys += [f"std_{m}" for m in mods]
+            if isinstance(self.model.fusion, GPoE):
+                keys += [f"weight_{m}" for m in mods]
+            if isinstance(self.model.transition_fusion, GPoE):
+                keys += [f"transition_weight_{m}" for m in mods]
+            self._out_keys = keys
+        return self._out_keys
+
+    # ------------------------------------------------------------------ representation
+    def represent(self, tensordict: TensorDictBase, *, sample: bool = True) -> TensorDictBase:
+        """Shallow copy of ``tensordict`` with the representation of ``obs`` (graph) and of
+        ``("next", obs)`` (``no_grad`` when ``detach_next_posterior``) written under the state keys.
+        ``z_joint`` / ``("next", z_joint)`` are what SAC's actor and critics read."""
+        td = tensordict.copy()
+        keys = self._state_keys
+        write_latent_state(td, self.model.encode(td, sample=sample), keys)
+        next_td = td.get("next")
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.detach_next_posterior):
+            write_latent_state(next_td, self.model.encode(next_td, sample=True), keys)
+        return td
+
+    # ------------------------------------------------------------------ loss
+    def _reward(self, td: TensorDictBase, like: torch.Tensor) -> torch.Tensor:
+        r = td.get(("next", self.tensor_keys.reward))
+        if r.shape == td.batch_size:
+            r = r.unsqueeze(-1)
+        return r.to(like.dtype)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if tensordict.get(self.tensor_keys.z_joint, None) is None:
+            tensordict = self.represent(tensordict)
+        keys = self._state_keys
+        s_t = read_latent_state(tensordict, keys)
+        s_n = read_latent_state(tensordict.get("next"), keys)
+        if self.detach_next_posterior:
+            s_n = s_n.detach()
+        action = tensordict.get(self.tensor_keys.action).to(s_t.z_joint.dtype)
+        reward = self._reward(tensordict, s_t.z_joint)
+        model = self.model
+        mods = model.in_keys
+        out: dict[str, torch.Tensor] = {}
+        diag: dict[str, torch.Tensor] = {}
+
+        need_views_prior = self._views_in_objective or model.is_mixture or not self.no_joint_gpoe
+        views = model.predict_views(s_t.z_views, action) if need_views_prior else None
+
+        # ---------------- dynamics
+        if model.is_mixture:
+            kl_experts = self._mixture_kl(s_t, s_n, action, views)  # [M, B] or None (ff)
+            if kl_experts is not None:
+                kl_joint = kl_experts.mean(0)
+                diag["kl_views"] = kl_experts.mean()
+                diag.update({f"kl_{m}": kl_experts[i].mean() for i, m in enumerate(mods)})
+            else:
+                kl_joint = self._mixture_ff_kl(s_t, s_n, action)
+                kl_v = diag_gaussian_kl(s_n.view_loc, s_n.view_scale, views[0], views[1])
+                diag["kl_views"] = kl_v.mean()
+                diag.update({f"kl_{m}": kl_v[i].mean() for i, m in enumerate(mods)})
+            prior_scale = None
+        else:
+            if views is not None:
+                kl_v = diag_gaussian_kl(s_n.view_loc, s_n.view_scale, views[0], views[1])  # [M, B]
+                diag.update({f"kl_{m}": kl_v[i].mean() for i, m in enumerate(mods)})
+                if self._views_in_objective:
+                    out["loss_dynamics_views"] = self.beta * kl_v.mean()
+                    diag["kl_views"] = kl_v.mean()
+            prior = model.joint_prior(s_t, action, views)
+            base = prior.base_dist
+            prior_scale = base.scale
+            kl_joint = diag_gaussian_kl(s_n.joint_loc, s_n.joint_scale, base.loc, base.scale)  # [B]
+        out["loss_dynamics_joint"] = self.beta * kl_joint.mean()
+        diag["kl_joint"] = kl_joint.mean()
+
+        # ---------------- reward
+        if not self.no_reward:
+            dec = model.reward_decoder
+            if model.is_mixture:
+                # stratified estimator of E_{z ~ q_MoE}[.]: the per-expert samples z_t^i (eq. 4.15)
+                nll = dec.nll(dec(s_t.z_views, action), reward)  # [M, B]
+                out["loss_reward_joint"] = nll.mean()
+            elif self._views_in_objective:
+                z = torch.cat([s_t.z_views, s_t.z_joint.unsqueeze(0)], 0)  # one decoder call, [M+1, B, D]
+                nll = dec.nll(dec(z, action), reward)  # [M+1, B]
+                out["loss_reward_views"] = nll[:-1].mean()
+                out["loss_reward_joint"] = nll[-1].mean()
+            else:
+                out["loss_reward_joint"] = dec.nll(dec(s_t.z_joint, action), reward).mean()
+
+        # ---------------- diagnostics
+        with torch.no_grad():
+            diag["elbo"] = -sum(v.detach() for v in out.values())
+            diag["std_joint"] = s_t.joint_scale.detach().mean()
+            if prior_scale is None:  # mixture: mean std of the joint-transition components
+                prior_scale = views[1] if views is not None else s_t.joint_scale
+            diag["prior_std_joint"] = prior_scale.detach().mean()
+            for i, m in enumerate(mods):
+                diag[f"std_{m}"] = s_t.view_scale[i].detach().mean()
+            if isinstance(model.fusion, GPoE):
+                w = model.fusion.weights(s_t.view_embedding.detach())
+                for i, m in enumerate(mods):
+                    diag[f"weight_{m}"] = w[i].mean()
+            if isinstance(model.transition_fusion, GPoE) and views is not None:
+                w = model.transition_fusion.weights(views[2].detach())
+                for i, m in enumerate(mods):
+                    diag[f"transition_weight_{m}"] = w[i].mean()
+        diag = {k: v.detach() for k, v in diag.items()}
+        return TensorDict({**out, **diag}, batch_size=[])
+
+    def _mixture_kl(self, s_t, s_n, action, views) -> torch.Tensor | None:
+        """Per-expert KLs ``[M, B]`` of eq. 4.15, or None for the feed-forward joint transition."""
+        if self.no_joint_gpoe:
+            return None
+        q = self.model.fuse(s_n.view_loc, s_n.view_scale, s_n.view_embedding).experts.base_dist
+        p = self.model.transition_fusion(*views).experts.base_dist
+        return diag_gaussian_kl(q.loc, q.scale, p.loc, p.scale)
+
+    def _mixture_ff_kl(self, s_t, s_n, action) -> torch.Tensor:
+        """Stratified MC estimate of ``KL(q_MoE(z_{t+1}|X_{t+1}) || p_ff(z_{t+1}|z_t^joint, a))``, ``[B]``."""
+        q = self.model.fuse(s_n.view_loc, s_n.view_scale, s_n.view_embedding)
+        z = q.stratified_rsample()  # [M, B, D]
+        p = self.model.joint_prior(s_t, action)
+        return (q.log_prob(z) - p.log_prob(z)).mean(0)
+
+    @staticmethod
+    def total(losses: TensorDictBase | Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """Sum of the ``loss_*`` entries (= -J_M)."""
+        return sum(v for k, v in losses.items() if str(k).startswith("loss_"))
+
+
+# --------------------------------------------------------------------------------------------------
+# update loop (Algorithm 7)
+# --------------------------------------------------------------------------------------------------
+
+
+def make_representation_optimizer(
+    model: nn.Module, *, lr: float = 3e-4, betas: Sequence[float] = (0.9, 0.999), weight_decay: float = 0.01
+) -> torch.optim.AdamW:
+    """AdamW over Phi (Table A.2: lr 3e-4, betas (0.9, 0.999), weight_decay 0.01)."""
+    return torch.optim.AdamW(
+        [p for p in model.parameters() if p.requires_grad],
+        lr=lr,
+        betas=tuple(betas),
+        weight_decay=weight_decay,
+    )
+
+
+class MVDeepMDPUpdater:
+    """One MVDeepMDP + SAC update per :meth:`update` call, in the order of Algorithm 7.
+
+    See the module docstring for the schedule. Per update: 1 encoder forward with graph (obs) and
+    1 forward without (next obs; with graph if ``detach_next_posterior=False``), whatever the number
+    of SAC networks. ``td_error`` is written into the input batch under the SAC loss' priority key
+    (``replay_buffer.update_tensordict_priority(batch)`` works right after).
+
+    Args:
+        elbo_loss: :class:`MVDeepMDPLoss` (owns the model).
+        sac_loss: a TorchRL ``SACLoss`` whose actor/critics read ``elbo_loss.tensor_keys.z_joint``
+            (built by :func:`make_mvdeepmdp_updater` with ``peginsert.components.sac``).
+        representation_optimizer: AdamW over the model (:func:`make_representation_optimizer`).
+        critic_optimizer, actor_optimizer, alpha_optimizer: SAC optimisers (alpha None if fixed).
+        target_updater: ``SoftUpdate`` on ``sac_loss``.
+        actor_update_every: actor/alpha period (2).
+        critic_trains_representation: let the critic loss' gradient reach Phi through ``z_joint``.
+        max_grad_norm: clip the critic, representation and actor gradient norms (None: off).
+    """
+
+    def __init__(
+        self,
+        *,
+        elbo_loss: MVDeepMDPLoss,
+        sac_loss,
+        representation_optimizer: torch.optim.Optimizer,
+        critic_optimizer: torch.optim.Optimizer,
+        actor_optimizer: torch.optim.Optimizer,
+        alpha_optimizer: torch.optim.Optimizer | None,
+        target_updater,
+        actor_update_every: int = 2,
+        critic_trains_representation: bool = True,
+        max_grad_norm: float | None = None,
+    ) -> None:
+        if int(actor_update_every) < 1:
+            raise ValueError(f"actor_update_every must be >= 1, got {actor_update_every}")
+        z_key = elbo_loss.tensor_keys.z_joint
+        if z_key not in list(sac_loss.actor_network.in_keys):
+            raise ValueError(
+                f"the SAC actor reads {list(sac_loss.actor_network.in_keys)}, not the ELBO's z_joint key "
+                f"{z_key!r}; build SAC on that key or call elbo_loss.set_keys(z_joint=...)"
+            )
+        self.elbo_loss = elbo_loss
+        self.model = elbo_loss.model
+        self.sac_loss = sac_loss
+        self.representation_optimizer = representation_optimizer
+        self.critic_optimizer = critic_optimizer
+        self.actor_optimizer = actor_optimizer
+        self.alpha_optimizer = alpha_optimizer
+        self.target_updater = target_updater
+        self.actor_update_every = int(actor_update_every)
+        self.critic_trains_representation = bool(critic_trains_representation)
+        self.max_grad_norm = max_grad_norm
+        self.num_updates = 0
+        self.policy = None  # set by make_mvdeepmdp_updater
+        self.sac_modules = None
+
+    @staticmethod
+    def _params(opt: torch.optim.Optimizer | None) -> list[torch.Tensor]:
+        return [] if opt is None else [p for g in opt.param_groups for p in g["params"]]
+
+    @staticmethod
+    def _check_finite(values: Mapping[str, torch.Tensor], n: int) -> None:
+        from .sac import NonFiniteLossError
+
+        bad = [k for k, v in values.items() if not bool(torch.isfinite(v.detach()).all())]
+        if bad:
+            raise NonFiniteLossError(
+                f"non-finite MVDeepMDP/SAC term(s) {bad} at update {n}; no parameter changed by this step"
+            )
+
+    def _clip(self, groups: Mapping[str, list[torch.Tensor]], n: int) -> dict[str, float]:
+        if self.max_grad_norm is None:
+            return {}
+        norms = {
+            f"grad_norm_{k}": torch.nn.utils.clip_grad_norm_(p, self.max_grad_norm)
+            for k, p in groups.items()
+            if p
+        }
+        self._check_finite(norms, n)
+        return {k: float(v) for k, v in norms.items()}
+
+    def represent(self, batch: TensorDictBase) -> TensorDictBase:
+        return self.elbo_loss.represent(batch)
+
+    def update(self, batch: TensorDictBase) -> dict[str, object]:
+        n = self.num_updates + 1
+        do_actor = n % self.actor_update_every == 0
+        sac = self.sac_loss
+        z_key = self.elbo_loss.tensor_keys.z_joint
+
+        # 0. one representation pass per time step
+        td = self.represent(batch)
+        # 1. critic (Alg. 7 line 12)
+        td_critic = td
+        if not self.critic_trains_representation:
+            td_critic = td.copy()
+            td_critic.set(z_key, td.get(z_key).detach())
+        loss_q, meta_q = sac.qvalue_v2_loss(td_critic)
+        td_error = meta_q["td_error"].detach()
+        # 2. model (line 13)
+        elbo = self.elbo_loss(td)
+        model_terms = {k: elbo.get(k) for k in self.elbo_loss.loss_keys}
+        self._check_finite({"loss_qvalue": loss_q, **model_terms}, n)
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        self.representation_optimizer.zero_grad(set_to_none=True)
+        (loss_q + sum(model_terms.values())).backward()
+        stats: dict[str, object] = self._clip(
+            {
+                "critic": self._params(self.critic_optimizer),
+                "representation": self._params(self.representation_optimizer),
+            },
+            n,
+        )
+        self.critic_optimizer.step()
+        self.representation_optimizer.step()
+        stats["loss_qvalue"] = float(loss_q.detach())
+        stats.update({k: float(v.detach()) for k, v in elbo.items()})
+        # 3./4. actor and alpha (lines 14-15) on a detached z_joint, with the updated critic
+        if do_actor:
+            td_actor = td.detach()
+            loss_actor, meta_a = sac.actor_loss(td_actor)
+            log_prob = meta_a["log_prob"]
+            weights = sac._maybe_get_priority_weight(td_actor)
+            loss_alpha = sac._reduce_loss(sac.alpha_loss(log_prob), tensordict=td_actor, weights=weights)
+            self._check_finite({"loss_actor": loss_actor, "loss_alpha": loss_alpha}, n)
+            self.actor_optimizer.zero_grad(set_to_none=True)
+            if self.alpha_optimizer is not None:
+                self.alpha_optimizer.zero_grad(set_to_none=True)
+            (loss_actor + loss_alpha).backward()
+            stats.update(self._clip({"actor": self._params(self.actor_optimizer)}, n))
+            self.actor_optimizer.step()
+            if self.alpha_optimizer is not None:
+                self.alpha_optimizer.step()
+            stats.update(
+                loss_actor=float(loss_actor.detach()),
+                loss_alpha=float(loss_alpha.detach()),
+                alpha=float(sac.log_alpha.detach().exp()),
+                entropy=float(-log_prob.detach().mean()),
+            )
+        # 5. target (line 16)
+        self.target_updater.step()
+        self.num_updates = n
+        batch.set(sac.tensor_keys.priority, td_error)
+        stats.update(td_error=td_error, actor_updated=do_actor, num_updates=n)
+        return stats
+
+    def state_dict(self) -> dict[str, object]:
+        return {
+            "num_updates": self.num_updates,
+            "representation_optimizer": self.representation_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "alpha_optimizer": None if self.alpha_optimizer is None else self.alpha_optimizer.state_dict(),
+        }
+
+    def load_state_dict(self, state: Mapping[str, object]) -> None:
+        self.num_updates = int(state["num_updates"])
+        self.representation_optimizer.load_state_dict(state["representation_optimizer"])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        if self.alpha_optimizer is not None and state.get("alpha_optimizer") is not None:
+            self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
+
+
+def make_mvdeepmdp_updater(
+    model: MVDeepMDP,
+    action_spec,
+    *,
+    z_key: str = "z_joint",
+    beta: float = 1.0,
+    no_reward: bool = False,
+    no_views: bool = False,
+    no_joint_gpoe: bool | None = None,
+    detach_next_posterior: bool = True,
+    lr: float = 3e-4,
+    weight_decay: float = 0.01,
+    sac_lr: float = 3e-4,
+    alpha_lr: float = 3e-4,
+    alpha_betas: Sequence[float] = (0.5, 0.999),
+    gamma: float = 0.95,
+    tau: float = 0.01,
+    alpha_init: float = 0.01,
+    target_entropy: float | None = None,
+    hidden: Sequence[int] = (512, 512),
+    actor_update_every: int = 2,
+    critic_trains_representation: bool = True,
+    max_grad_norm: float | None = None,
+    device: torch.device | str | None = None,
+) -> MVDeepMDPUpdater:
+    """ELBO loss + SAC on ``z_key`` (``peginsert.components.sac``) + optimisers + :class:`MVDeepMDPUpdater`.
+
+    The SAC actor/critics (2x512 ReLU, Table A.2) are built by ``make_sac_modules`` as a
+    "state-only" SAC whose single feature key is ``z_key`` (``dim = model.latent_dim``), so the same
+    SACLoss / optimiser code as for pixel SAC runs on ``z_joint``. The returned updater's
+    ``policy`` is ``TensorDictSequential(model.policy_module(z_key), actor)`` for collection
+    (raw observations in, ``action`` out) and ``sac_modules`` holds the SAC modules.
+    """
+    from .sac import make_sac_loss, make_sac_modules, make_sac_optimizers
+
+    loss = MVDeepMDPLoss(
+        model,
+        beta=beta,
+        no_reward=no_reward,
+        no_views=no_views,
+        no_joint_gpoe=no_joint_gpoe,
+        detach_next_posterior=detach_next_posterior,
+    )
+    loss.set_keys(z_joint=z_key)
+    z_spec = Composite({z_key: Unbounded(shape=(model.latent_dim,))})
+    modules = make_sac_modules(
+        z_spec,
+        action_spec,
+        image_keys=(),
+        state_keys=(z_key,),
+        use_encoder=False,
+        hidden=hidden,
+        device=device,
+    )
+    sac_loss = make_sac_loss(modules, alpha_init=alpha_init, target_entropy=target_entropy, gamma=gamma)
+    if device is not None:
+        sac_loss.to(device)
+    opts = make_sac_optimizers(sac_loss, lr=sac_lr, alpha_lr=alpha_lr, alpha_betas=alpha_betas)
+    updater = MVDeepMDPUpdater(
+        elbo_loss=loss,
+        sac_loss=sac_loss,
+        representation_optimizer=make_representation_optimizer(model, lr=lr, weight_decay=weight_decay),
+        critic_optimizer=opts.critic,
+        actor_optimizer=opts.actor,
+        alpha_optimizer=opts.alpha,
+        target_updater=SoftUpdate(sac_loss, tau=float(tau)),
+        actor_update_every=actor_update_every,
+        critic_trains_representation=critic_trains_representation,
+        max_grad_norm=max_grad_norm,
+    )
+    updater.policy = TensorDictSequential(
+        model.policy_module(z_key),
+        modules.actor,
+        selected_out_keys=["loc", "scale", "action", *modules.actor.log_prob_keys],
+    )
+    updater.sac_modules = modules
+    return updater
