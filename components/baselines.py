@@ -207,7 +207,7 @@ class RandomSearch(HybridForceMotionBaseline):
         **kwargs: `HybridForceMotionBaseline` arguments.
     """
 
-    def __init__(self, *, step_x_mm: float = 0.75, step_y_mm: float = 0.75, seed: int | None = 0, **kwargs):
+    def __init__(self, *, step_x_mm: float = 0.5, step_y_mm: float = 0.5, seed: int | None = 0, **kwargs):
         super().__init__(**kwargs)
         if step_x_mm < 0 or step_y_mm < 0:
             raise ValueError(f"step sizes must be >= 0 mm, got step_x_mm={step_x_mm}, step_y_mm={step_y_mm}")
@@ -255,7 +255,7 @@ class SpiralSearch(HybridForceMotionBaseline):
         **kwargs: `HybridForceMotionBaseline` arguments.
     """
 
-    def __init__(self, *, angle_step_rad: float = 0.3, radius_step_mm: float = 0.06, **kwargs):
+    def __init__(self, *, angle_step_rad: float = 0.5, radius_step_mm: float = 0.25, **kwargs):
         super().__init__(**kwargs)
         if not angle_step_rad > 0 or not radius_step_mm >= 0:
             raise ValueError(f"need angle_step_rad > 0 and radius_step_mm >= 0, got {angle_step_rad}, "

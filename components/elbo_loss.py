@@ -567,6 +567,7 @@ def make_mvdeepmdp_updater(
     alpha_init: float = 0.01,
     target_entropy: float | None = None,
     hidden: Sequence[int] = (512, 512),
+    log_std_mapping: str = "softclamp",
     actor_update_every: int = 2,
     critic_trains_representation: bool = True,
     max_grad_norm: float | None = None,
@@ -599,6 +600,7 @@ def make_mvdeepmdp_updater(
         state_keys=(z_key,),
         use_encoder=False,
         hidden=hidden,
+        log_std_mapping=log_std_mapping,  # softclamp: sigma starts near 1 (tanh: 0.007, no exploration)
         device=device,
     )
     sac_loss = make_sac_loss(modules, alpha_init=alpha_init, target_entropy=target_entropy, gamma=gamma)

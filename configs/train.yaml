@@ -1,5 +1,6 @@
 # python scripts/train.py pipeline=sac_cpu env.part=part1 seed=0        (one run)
 # python scripts/train.py -m pipeline=sac_state seed=0,1,2,3,4          (a sweep; then scripts/report.py)
+# python scripts/train.py -m pipeline=mvdeepmdp fusion=gpoe,poe,moe,naive seed=0,1,2  (then scripts/fusion_report.py)
 defaults:
   - env: train
   - model: sac_cpu
@@ -9,6 +10,9 @@ defaults:
   - logger: default
   - eval: default
   - train: default
+  - fusion: gpoe               # MVDeepMDP groups (the SAC pipelines ignore them):
+  - ablation: none             #   fusion=gpoe|poe|moe|naive, ablation=none|no_reward|no_views|no_joint_gpoe,
+  - state_processing: independent  # state_processing=independent|concat|symlog
   - pipeline: sac_cpu   # a preset: selects model/buffer options and sets env/train values
   - _self_
 

@@ -7,6 +7,8 @@ Measures (each one function registered in ``MEASUREMENTS``; add e.g.
 * ``sac_pixels_updates_per_s``       two cameras + state, shared encoder, encode-once updater
 * ``sac_pixels_naive_updates_per_s`` same networks composed the plain TorchRL way (SACLoss
   re-encodes on every actor/critic call), same update schedule (actor every 2nd update)
+* ``mvdeepmdp_pixels_updates_per_s`` full MVDeepMDP update (gPoE, latent 128, same cameras/CNN/batch);
+  the JSON adds ``mvdeepmdp_vs_sac_time_ratio`` = sac_pixels / mvdeepmdp_pixels updates per second
 
 Batches are sampled from a prioritized replay buffer (alpha 0.6, beta 0.4, priorities updated
 from ``td_error`` after each update, as in training) filled with random data drawn from the real
@@ -192,6 +194,25 @@ def bench_sac_pixels_naive(ctx: BenchContext) -> float:
     return time_updates(ctx, make_sac_updater(_pixel_modules(ctx), naive=True).update)
 
 
+@measurement("mvdeepmdp_pixels_updates_per_s")
+def bench_mvdeepmdp_pixels(ctx: BenchContext) -> float:
+    """Full MVDeepMDP update (Algorithm 7: ELBO on Phi + SAC on z_joint), gPoE, latent 128, same cameras,
+    CNN channels and batch as ``sac_pixels_updates_per_s``."""
+    from peginsert.components.elbo_loss import make_mvdeepmdp_updater
+    from peginsert.components.mvdeepmdp import make_mvdeepmdp
+
+    model = make_mvdeepmdp(
+        ctx.observation_spec,
+        ctx.action_spec,
+        fusion="gpoe",
+        image_keys=IMAGE_KEYS,
+        state_keys=STATE_KEYS,
+        image_channels=CHANNEL_PRESETS[ctx.args.channels],
+        device=ctx.device,
+    )
+    return time_updates(ctx, make_mvdeepmdp_updater(model, ctx.action_spec, device=ctx.device).update)
+
+
 # --------------------------------------------------------------------------------------------------
 # main
 # --------------------------------------------------------------------------------------------------
@@ -238,6 +259,9 @@ def main(argv=None) -> dict:
         print(f"# {key}: {result[key]:.3f} updates/s ({time.perf_counter() - t0:.1f} s)", flush=True)
     pix, naive = result.get("sac_pixels_updates_per_s"), result.get("sac_pixels_naive_updates_per_s")
     result["encode_once_speedup"] = round(pix / naive, 3) if pix and naive else None
+    mv = result.get("mvdeepmdp_pixels_updates_per_s")
+    # how many times longer an MVDeepMDP update takes than an encode-once pixel SAC update
+    result["mvdeepmdp_vs_sac_time_ratio"] = round(pix / mv, 3) if pix and mv else None
     result.update(
         channels=args.channels,
         image_channels=list(CHANNEL_PRESETS[args.channels]),

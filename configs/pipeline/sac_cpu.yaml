@@ -10,4 +10,4 @@ env:
   image_size: 64
 train:
   total_env_steps: 20000
-  updates_per_batch: 2
+  updates_per_batch: 3

@@ -1,0 +1,5 @@
+# §4.5 ablation 1: no reward prediction (only eq. 4.12).
+name: no_reward
+no_reward: true
+no_views: false
+no_joint_gpoe: false

@@ -1,0 +1,23 @@
+# Thesis §4.1.4 / Table A.2 / Algorithm 7: negative ELBO (eq. 4.12-4.14, beta 1) on Phi with
+# AdamW(3e-4, wd 0.01), SAC on z_joint (Adam 3e-4; temperature betas 0.5, 0.999; gamma 0.95,
+# tau 0.01, initial temperature 0.01, target entropy -dim(A)/2, actor every 2nd update).
+# The ablation switches (no_reward, no_views, no_joint_gpoe) come from the `ablation` group.
+_target_: peginsert.components.elbo_loss.make_mvdeepmdp_updater
+_partial_: true            # called with the model and the env's action spec
+z_key: z_joint
+beta: 1.0
+detach_next_posterior: true
+lr: 3.0e-4
+weight_decay: 0.01
+sac_lr: 3.0e-4
+alpha_lr: 3.0e-4
+alpha_betas: [0.5, 0.999]
+gamma: 0.95
+tau: 0.01
+alpha_init: 0.01
+target_entropy: null       # null: -dim(A) / 2
+hidden: [512, 512]         # actor / critic MLPs on z_joint
+actor_update_every: 2
+critic_trains_representation: true
+max_grad_norm: null
+log_std_mapping: softclamp # as the SAC presets: the tanh mapping starts at sigma 0.007 (no exploration)

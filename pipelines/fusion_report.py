@@ -1,0 +1,143 @@
+"""Sweep report of MVDeepMDP variants, thesis Fig. 4.5 / 4.7 / 4.8 style.
+
+Runs are grouped by one config choice (`group_by`: ``fusion`` (Fig. 4.5), ``ablation`` (Fig. 4.7),
+``state_processing`` (Fig. 4.8) or ``pipeline``), read from each run's ``.hydra/config.yaml`` (or
+the config stored in ``checkpoints/last.pt``). Top: training success-rate curves per group (mean over
+seeds, min-max band; ``history.json``), optionally truncated at ``max_env_steps`` (the thesis truncates
+at 20000 / 10000 env steps). Bottom: zero-shot success per part of a transfer scenario (the
+``<run>/transfer/<scenario>/eval.csv`` files written by scripts/transfer_eval.py; default the
+second test scenario, transferability), mean over seeds with min-max error bars.
+
+    python scripts/fusion_report.py multirun/train/2026-12-14_06-00-00 --group-by fusion --out outputs/fig4_5
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from peginsert.pipelines.evaluation import load_rows
+from peginsert.pipelines.report import first_reaching, load_run, plot_learning_curves
+
+__all__ = ["GROUP_KEYS", "group_runs", "plot_transfer_success", "run_config", "run_label", "transfer_table",
+           "write_fusion_report"]
+
+GROUP_KEYS = ("fusion", "ablation", "state_processing", "pipeline")
+
+
+def run_config(run_dir: str | Path) -> dict:
+    """The run's config as plain containers ({} when neither hydra's nor the checkpoint's is there)."""
+    run_dir = Path(run_dir)
+    hydra_cfg = run_dir / ".hydra" / "config.yaml"
+    if hydra_cfg.exists():
+        import yaml
+
+        return yaml.safe_load(hydra_cfg.read_text()) or {}
+    ckpt = run_dir / "checkpoints" / "last.pt"
+    if ckpt.exists():
+        import torch
+
+        return dict(torch.load(ckpt, map_location="cpu", weights_only=True).get("config") or {})
+    return {}
+
+
+def run_label(run_dir: str | Path, group_by: str = "fusion") -> str:
+    if group_by not in GROUP_KEYS:
+        raise ValueError(f"group_by must be one of {GROUP_KEYS}, got {group_by!r}")
+    node = run_config(run_dir).get(group_by) or {}
+    return str(node.get("name") or Path(run_dir).name) if isinstance(node, Mapping) else str(node)
+
+
+def group_runs(run_dirs: Sequence[str | Path], group_by: str = "fusion",
+               scenario: str = "transferability") -> dict[str, list[dict]]:
+    """{label: [run (pipelines.report.load_run) + "transfer_rows"]}, labels in first-seen order."""
+    groups: dict[str, list[dict]] = {}
+    for d in run_dirs:
+        run = load_run(d)
+        csv = Path(d) / "transfer" / scenario / "eval.csv"
+        run["transfer_rows"] = load_rows(csv) if csv.exists() else []
+        groups.setdefault(run_label(d, group_by), []).append(run)
+    return groups
+
+
+def transfer_table(groups: Mapping[str, Sequence[Mapping]]) -> tuple[list[str], dict[str, dict[str, list[float]]]]:
+    """(parts, {label: {part: success rates of the seeds}}) from the runs' transfer rows."""
+    parts: list[str] = []
+    table: dict[str, dict[str, list[float]]] = {}
+    for label, runs in groups.items():
+        for run in runs:
+            for row in run["transfer_rows"]:
+                if row["part"] not in parts:
+                    parts.append(row["part"])
+                table.setdefault(label, {}).setdefault(row["part"], []).append(float(row["success_rate"]))
+    parts.sort(key=lambda s: (s.rstrip("0123456789"), int("0" + s[len(s.rstrip("0123456789")):])))
+    return parts, table
+
+
+def plot_transfer_success(parts: Sequence[str], table: Mapping[str, Mapping[str, Sequence[float]]],
+                          path: str | Path) -> Path:
+    """Grouped bars: x = part, one bar per group (mean over seeds) with min-max error bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = list(table)
+    width = 0.8 / max(len(labels), 1)
+    x = np.arange(len(parts))
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.2 * len(parts) + 2), 3.8))
+    for i, label in enumerate(labels):
+        vals = [np.asarray(table[label].get(p, [np.nan]), dtype=float) * 100 for p in parts]
+        mean = np.array([np.nanmean(v) if np.isfinite(v).any() else np.nan for v in vals])
+        lo = np.array([np.nanmin(v) if np.isfinite(v).any() else np.nan for v in vals])
+        hi = np.array([np.nanmax(v) if np.isfinite(v).any() else np.nan for v in vals])
+        ax.bar(x + (i - (len(labels) - 1) / 2) * width, mean, width, label=label,
+               yerr=np.stack([mean - lo, hi - mean]), capsize=3)
+    ax.set_xticks(x, parts)
+    ax.set_ylabel("success rate [%]")
+    ax.set_ylim(0, 105)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write_fusion_report(run_dirs: Sequence[str | Path], out_dir: str | Path, *, group_by: str = "fusion",
+                        scenario: str = "transferability", max_env_steps: int | None = None) -> Path:
+    """report.md + learning_curves.png (+ transfer.png when transfer eval.csv files exist)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    groups = group_runs(run_dirs, group_by, scenario)
+    histories = {label: [[r for r in run["history"] if max_env_steps is None or r["env_steps"] <= max_env_steps]
+                         for run in runs] for label, runs in groups.items()}
+    plot_learning_curves(histories, out_dir / "learning_curves.png")
+    lines = [f"# MVDeepMDP sweep by {group_by}", "", "![learning curves](learning_curves.png)", "",
+             f"| {group_by} | runs | env steps (mean) | first 90 % rolling success (env steps, per run) |",
+             "|---|---|---|---|"]
+    for label, runs in groups.items():
+        steps = [int(run["summary"].get("env_steps", run["history"][-1]["env_steps"] if run["history"] else 0))
+                 for run in runs]
+        first = [first_reaching(run["history"]) for run in runs]
+        lines.append(f"| {label} | {len(runs)} | {np.mean(steps):.0f} | "
+                     + ", ".join(str(f["env_steps"]) if f else "-" for f in first) + " |")
+    parts, table = transfer_table(groups)
+    if parts:
+        plot_transfer_success(parts, table, out_dir / "transfer.png")
+        lines += ["", f"## Zero-shot {scenario}: success rate [%], mean over seeds (min-max)", "",
+                  f"| {group_by} | " + " | ".join(parts) + " | mean |", "|---" * (len(parts) + 2) + "|"]
+        for label, cells in table.items():
+            vals = [np.asarray(cells.get(p, []), dtype=float) * 100 for p in parts]
+            text = [f"{v.mean():.0f} ({v.min():.0f}-{v.max():.0f})" if v.size else "-" for v in vals]
+            means = [v.mean() for v in vals if v.size]
+            lines.append(f"| {label} | " + " | ".join(text) + f" | {np.mean(means):.0f} |")
+        lines += ["", "![transfer](transfer.png)"]
+    else:
+        lines += ["", f"(no `<run>/transfer/{scenario}/eval.csv` found: run scripts/transfer_eval.py first)"]
+    path = out_dir / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path

@@ -1,0 +1,175 @@
+"""The declarative `mvdeepmdp` pipeline (thesis chapter 4, Algorithm 7): the SAC pipeline's env,
+collector, frame-once prioritized buffer, learner loop, checkpoints, evaluation and report, with the
+MVDeepMDP representation (components/mvdeepmdp.py) and its ELBO + SAC-on-z_joint updater
+(components/elbo_loss.py) in place of the SAC modules.
+
+Config groups (configs/): `model` (mvdeepmdp / mvdeepmdp_cpu: `make_mvdeepmdp` keyword arguments),
+`loss` (elbo: `make_mvdeepmdp_updater`), `fusion` (gpoe | poe | moe | naive: the fusion class and its
+kwargs; latent/embedding sizes and the modality count are filled in here), `ablation` (none |
+no_reward | no_views | no_joint_gpoe, §4.5) and `state_processing` (independent | concat | symlog,
+§4.6: a `StateGrouping` TorchRL transform on the env side; the model's state keys follow it).
+
+    python scripts/train.py pipeline=mvdeepmdp_cpu fusion=poe seed=1
+    python scripts/train.py -m pipeline=mvdeepmdp fusion=gpoe,poe,moe,naive seed=0,1,2
+
+Outputs are those of the SAC pipeline (`pipelines/sac.py`): logs/, checkpoints/last.pt (modules
+`model` = the MVDeepMDP, `sac` = the SACLoss on z_joint; the four optimizers), history.json,
+eval.csv/.md/.png, summary.json, report.md. `load_policy` rebuilds the evaluation policy from a
+checkpoint (used by pipelines/transfer.py and scripts/dump_latents.py).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDictBase
+from tensordict.nn import InteractionType, set_interaction_type
+from torch import nn
+
+from peginsert.components.elbo_loss import MVDeepMDPUpdater
+from peginsert.components.mvdeepmdp import MVDeepMDP
+from peginsert.components.transforms import StateGrouping
+from peginsert.envs import make_env
+from peginsert.pipelines.checkpoint import load_checkpoint
+from peginsert.pipelines.collection import make_collector
+from peginsert.pipelines.loggers import RunLoggers
+from peginsert.pipelines.offpolicy import OffPolicyLoop
+from peginsert.pipelines.report import write_run_report
+from peginsert.pipelines.sac import final_evaluation, seed_everything
+
+__all__ = ["EvalPolicy", "build", "build_agent", "load_policy", "make_env_factory", "make_state_transform",
+           "train"]
+
+STATE_KEYS = ("pose", "twist", "wrench")
+
+
+# --- env side -----------------------------------------------------------------------------------------
+def make_state_transform(cfg: DictConfig, *, del_keys: bool = True) -> StateGrouping | None:
+    """The §4.6 state processing of `cfg.state_processing` (None for "independent": no transform).
+    `del_keys=False` keeps pose/twist/wrench next to `state` (policy-side use on raw env tensordicts)."""
+    sp = cfg.get("state_processing") or {"mode": "independent"}
+    mode = str(sp["mode"])
+    if mode == "independent":
+        return None
+    return StateGrouping(mode, in_keys=STATE_KEYS, out_key="state", del_keys=del_keys)
+
+
+def _transformed_env(env_kwargs: Mapping[str, Any], mode: str | None, **kwargs):
+    """Module-level (picklable for the Ape-X actor processes) env factory."""
+    env = make_env(**env_kwargs, **kwargs)
+    if mode in (None, "independent"):
+        return env
+    from torchrl.envs import TransformedEnv
+
+    return TransformedEnv(env, StateGrouping(mode, in_keys=STATE_KEYS, out_key="state"))
+
+
+def make_env_factory(cfg: DictConfig, *, seed: int | None = None):
+    """(env factory, make_env kwargs): `make_env(**cfg.env)` wrapped in the state-processing transform."""
+    env_kwargs = OmegaConf.to_container(cfg.env, resolve=True)
+    sp = cfg.get("state_processing") or {"mode": "independent"}
+    factory = functools.partial(_transformed_env, env_kwargs, str(sp["mode"]),
+                                seed=int(cfg.seed if seed is None else seed), device="cpu")
+    return factory, env_kwargs
+
+
+# --- model + updater ----------------------------------------------------------------------------------
+def build_agent(cfg: DictConfig, observation_spec, action_spec) -> tuple[MVDeepMDP, MVDeepMDPUpdater]:
+    """The MVDeepMDP (model + fusion + ablation groups) and its updater (loss + ablation groups)."""
+    ablation = cfg.get("ablation") or {}
+    no_joint_gpoe = bool(ablation.get("no_joint_gpoe", False))
+    model_cfg = cfg.model
+    num_modalities = len(model_cfg.image_keys) + len(model_cfg.state_keys)
+    fusion = instantiate(cfg.fusion.module)(latent_dim=int(model_cfg.latent_dim),
+                                            embedding_dim=int(model_cfg.embedding_dim),
+                                            num_modalities=num_modalities)
+    model = instantiate(model_cfg)(observation_spec, action_spec, fusion=fusion,
+                                   joint_transition="feedforward" if no_joint_gpoe else "fusion")
+    updater = instantiate(cfg.loss)(model, action_spec, no_reward=bool(ablation.get("no_reward", False)),
+                                    no_views=bool(ablation.get("no_views", False)), no_joint_gpoe=no_joint_gpoe)
+    return model, updater
+
+
+def checkpointed_modules(model: MVDeepMDP, updater: MVDeepMDPUpdater) -> dict[str, nn.Module]:
+    """What a checkpoint holds: the representation and the SAC loss (actor, critics, targets, alpha)."""
+    return {"model": model, "sac": updater.sac_loss}
+
+
+class EvalPolicy(nn.Module):
+    """Evaluation/deployment policy on *raw* env tensordicts: the state processing (the training env
+    applied it, `evaluate` builds plain envs), then `policy` under DETERMINISTIC interaction
+    (z_joint = fused mean, action = the actor's mode)."""
+
+    def __init__(self, policy: nn.Module, transform: nn.Module | None = None,
+                 interaction: InteractionType = InteractionType.DETERMINISTIC):
+        super().__init__()
+        self.policy = policy
+        self.transform = transform
+        self.interaction = interaction
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        with set_interaction_type(self.interaction):
+            if self.transform is not None:
+                tensordict = self.transform(tensordict)
+            return self.policy(tensordict)
+
+
+# --- pipeline -----------------------------------------------------------------------------------------
+def build(cfg: DictConfig, run_dir: Path):
+    """(model, updater, learner loop, env kwargs) from `cfg`; the loop holds collector and buffer."""
+    torch.set_num_threads(int(cfg.threads))
+    seed_everything(int(cfg.seed))
+    env_factory, env_kwargs = make_env_factory(cfg)
+    probe = env_factory()
+    model, updater = build_agent(cfg, probe.observation_spec, probe.action_spec)
+    probe.close()
+    buffer = instantiate(cfg.buffer)
+    collector = make_collector(env_factory, updater.policy, **OmegaConf.to_container(cfg.collector, resolve=True))
+    collector.set_seed(int(cfg.seed))
+    loggers = RunLoggers(run_dir, exp_name=str(cfg.pipeline.name), backends=list(cfg.logger.backends))
+    loop = OffPolicyLoop(collector=collector, buffer=buffer, updater=updater,
+                         modules=checkpointed_modules(model, updater), loggers=loggers, run_dir=run_dir,
+                         config=OmegaConf.to_container(cfg, resolve=True), progress=bool(cfg.progress),
+                         **OmegaConf.to_container(cfg.train, resolve=True))
+    return model, updater, loop, env_kwargs
+
+
+def train(cfg: DictConfig, run_dir: str | Path) -> dict:
+    """Train, checkpoint, evaluate on the test cases and write the report; returns the summary."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    model, updater, loop, env_kwargs = build(cfg, run_dir)
+    if cfg.resume:
+        path = loop.checkpoint_path if cfg.resume == "auto" else Path(cfg.resume)
+        if path.exists() or cfg.resume != "auto":
+            loop.resume(path)
+    summary = loop.run()
+    (run_dir / "history.json").write_text(json.dumps(loop.history))
+    policy = EvalPolicy(updater.policy, make_state_transform(cfg, del_keys=False))
+    rows = final_evaluation(cfg, policy, env_kwargs, run_dir) if cfg.eval.trials > 0 else []
+    summary = {k: float(v) for k, v in summary.items()}
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_run_report(run_dir, name=str(cfg.pipeline.name), history=loop.history, rows=rows, summary=summary,
+                     baselines_dir=cfg.report.baselines_dir)
+    return summary
+
+
+def load_policy(cfg: DictConfig, checkpoint: str | Path, observation_spec=None, action_spec=None):
+    """(EvalPolicy, model) of a trained run: rebuild from `cfg`, restore `checkpoint` (no RNG restore).
+    Specs default to those of the training env (one probe env is built)."""
+    if observation_spec is None or action_spec is None:
+        probe = make_env_factory(cfg)[0]()
+        observation_spec, action_spec = probe.observation_spec, probe.action_spec
+        probe.close()
+    model, updater = build_agent(cfg, observation_spec, action_spec)
+    load_checkpoint(checkpoint, modules=checkpointed_modules(model, updater), optimizers={}, restore_rng=False)
+    policy = EvalPolicy(updater.policy, make_state_transform(cfg, del_keys=False))
+    policy.eval()
+    return policy, model

@@ -1,0 +1,43 @@
+"""Zero-shot evaluation of a trained run (SAC or MVDeepMDP) on the chapter 4 scenarios (§4.3).
+
+    python scripts/transfer_eval.py RUN_DIR                                  # all scenarios, 100 trials
+    python scripts/transfer_eval.py RUN_DIR --scenarios transferability --trials 100 --out DIR
+    python scripts/transfer_eval.py RUN_DIR --scenarios robustness cross_domain --test-cases 1 2
+
+RUN_DIR holds checkpoints/last.pt and .hydra/config.yaml (or pass the checkpoint file). Writes
+<out>/<scenario>/eval.csv (evaluation schema) and <out>/transfer.md (with the thesis' Table 4.1-4.3
+rows); default <out> = RUN_DIR/transfer.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control is imported by the env
+
+from peginsert.pipelines.transfer import SCENARIOS, run_transfer  # noqa: E402
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run", help="run directory (or its checkpoint file)")
+    p.add_argument("--scenarios", nargs="+", choices=sorted(SCENARIOS), default=list(SCENARIOS))
+    p.add_argument("--trials", type=int, default=100)
+    p.add_argument("--test-cases", nargs="+", type=int, default=[1])
+    p.add_argument("--parts", nargs="+", default=None, help="restrict the scenarios to these parts")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--method", default=None, help="method name in the tables (default: the pipeline name)")
+    p.add_argument("--out", default=None)
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    results = run_transfer(args.run, scenarios=args.scenarios, trials=args.trials, test_cases=args.test_cases,
+                           seed=args.seed, out_dir=args.out, parts=args.parts, method=args.method,
+                           progress=not args.no_progress)
+    for name, rows in results.items():
+        print(name, {f"{r['part']}/{r['board']}/TC{r['test_case']}": round(r["success_rate"], 3) for r in rows})
+    return results
+
+
+if __name__ == "__main__":
+    main()

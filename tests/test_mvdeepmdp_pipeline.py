@@ -1,0 +1,203 @@
+"""The MVDeepMDP pipeline: every fusion / ablation / state-processing choice builds and updates, one tiny
+end-to-end run (train -> eval.csv/report/checkpoint), zero-shot transfer on its checkpoint, latents + t-SNE
+and the Fig. 4.5-style sweep report. Tiny sizes throughout (16x16 cameras, 4-channel CNN, 8-d latent)."""
+
+import importlib.util
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from peginsert.pipelines.evaluation import COLUMNS, load_rows
+from peginsert.pipelines.mvdeepmdp import build_agent, make_state_transform
+from peginsert.pipelines.mvdeepmdp_bench import synthetic_batch
+from peginsert.pipelines.transfer import SCENARIOS, THESIS_TABLES, run_transfer, scenario_markdown
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = str(ROOT / "configs")
+THESIS = Path("/work/shared/thesis.md")
+TINY = ["progress=false", "env.image_size=16", "model.image_channels=[4,4,4,4]", "model.latent_dim=8",
+        "model.embedding_dim=8", "model.transition_hidden=[16]", "model.reward_hidden=[16]",
+        "model.joint_transition_hidden=[16]", "model.encoder_kwargs.state_hidden=[16]", "loss.hidden=[16,16]",
+        "collector=sync", "report.baselines_dir=null", "logger.backends=[csv]"]
+
+torch.set_num_threads(1)
+
+
+def config(*overrides):
+    extra = [] if any(o.startswith("fusion=") and o != "fusion=gpoe" for o in overrides) else [
+        "fusion.module.hidden_dim=16"]
+    with initialize_config_dir(config_dir=CONFIGS, version_base=None):
+        return compose(config_name="train", overrides=["pipeline=mvdeepmdp_cpu", *TINY, *extra, *overrides])
+
+
+def _script(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def base_env():
+    from peginsert.envs import make_env
+
+    env = make_env(pixels=True, image_size=16)
+    yield env
+    env.close()
+
+
+CHOICES = [("fusion", f) for f in ("gpoe", "poe", "moe", "naive")] + \
+          [("ablation", a) for a in ("no_reward", "no_views", "no_joint_gpoe")] + \
+          [("state_processing", s) for s in ("concat", "symlog")] + [("fusion+ablation", "moe+no_joint_gpoe")]
+
+
+@pytest.mark.parametrize(("group", "choice"), CHOICES, ids=[f"{g}={c}" for g, c in CHOICES])
+def test_every_choice_builds_and_updates(base_env, group, choice):
+    if group == "fusion+ablation":
+        overrides = ["fusion=moe", "ablation=no_joint_gpoe"]
+    else:
+        overrides = [f"{group}={choice}"]
+    cfg = config(*overrides)
+    assert cfg.pipeline.entry == "peginsert.pipelines.mvdeepmdp.train"
+    assert (cfg.env.l_xy_mm, cfg.env.l_psi_deg) == (5.0, 15.0)  # §4.2.1 training disturbance
+    transform = make_state_transform(cfg)
+    spec = base_env.observation_spec.clone()
+    if transform is not None:
+        spec = transform.transform_observation_spec(spec)
+    model, updater = build_agent(cfg, spec, base_env.action_spec)
+    expected_states = ["pose", "twist", "wrench"] if cfg.state_processing.mode == "independent" else ["state"]
+    assert model.in_keys == ["camera_0", "camera_1", *expected_states]
+    assert type(model.fusion).__name__ == {"gpoe": "GPoE", "poe": "PoE", "moe": "MoE", "naive": "NaiveMean"}[
+        cfg.fusion.name]
+    assert model.joint_transition_type == ("feedforward" if cfg.ablation.no_joint_gpoe else "fusion")
+    loss = updater.elbo_loss
+    assert (loss.no_reward, loss.no_views) == (cfg.ablation.no_reward, cfg.ablation.no_views)
+    if cfg.ablation.no_reward:
+        assert not any("reward" in k for k in loss.loss_keys)
+    stats = updater.update(synthetic_batch(spec, base_env.action_spec, 4))
+    assert np.isfinite(stats["loss_qvalue"]) and np.isfinite(stats["elbo"])
+
+
+def test_sac_presets_ignore_the_mvdeepmdp_groups():
+    with initialize_config_dir(config_dir=CONFIGS, version_base=None):
+        cfg = compose(config_name="train", overrides=["pipeline=sac_cpu", "fusion=moe", "state_processing=symlog"])
+    assert cfg.model._target_.endswith("make_sac_modules") and cfg.loss._target_.endswith("make_sac_updater")
+    assert list(cfg.model.state_keys) == ["pose", "twist", "wrench"]
+    thesis = config()
+    with initialize_config_dir(config_dir=CONFIGS, version_base=None):
+        full = compose(config_name="train", overrides=["pipeline=mvdeepmdp"])
+    assert list(full.model.image_channels) == [32, 64, 128, 256] and full.env.image_size == 128
+    assert list(thesis.model.image_channels) == [4, 4, 4, 4] and full.fusion.module.hidden_dim == 1024
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+    from peginsert.pipelines.mvdeepmdp import train
+
+    run_dir = tmp_path_factory.mktemp("mvdeepmdp_run")
+    cfg = config("state_processing=symlog", "train.total_env_steps=150", "train.updates_per_batch=1",
+                 "train.learning_starts=100", "collector.init_random_frames=100", "train.log_every_env_steps=50",
+                 "buffer.batch_size=8", "eval.trials=1", "eval.test_cases=[1]")
+    summary = train(cfg, run_dir)
+    return run_dir, summary
+
+
+def test_end_to_end_training_run(trained_run):
+    run_dir, summary = trained_run
+    assert summary["env_steps"] == 150 and summary["updates"] > 0
+    rows = load_rows(run_dir / "eval.csv")
+    assert len(rows) == 1 and set(rows[0]) == set(COLUMNS) and rows[0]["method"] == "mvdeepmdp_cpu"
+    for name in ("report.md", "eval.md", "history.json", "summary.json", "checkpoints/last.pt"):
+        assert (run_dir / name).stat().st_size > 0, name
+    payload = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=True)
+    assert {"model", "sac"} <= set(payload["modules"])
+    assert {"representation_optimizer", "critic_optimizer", "actor_optimizer"} <= set(payload["optimizers"])
+    history = json.loads((run_dir / "history.json").read_text())
+    assert any("loss/elbo" in row for row in history)
+
+
+def test_transfer_eval_and_reports(trained_run, tmp_path):
+    run_dir, _ = trained_run
+    results = run_transfer(run_dir, scenarios=["transferability", "cross_domain", "robustness"], trials=1,
+                           parts=["part2", "part3"], progress=False)
+    assert list(results) == ["transferability"]  # the other scenarios hold neither part
+    rows = load_rows(run_dir / "transfer" / "transferability" / "eval.csv")
+    assert [(r["part"], r["board"], r["trials"]) for r in rows] == [("part2", "pcb1", 1), ("part3", "pcb1", 1)]
+    md = (run_dir / "transfer" / "transfer.md").read_text()
+    assert "| MVDeepMDP (thesis) | 87 | 100 |" in md and "part2 (Type 2)" in md
+
+    from peginsert.pipelines.fusion_report import write_fusion_report
+
+    report = write_fusion_report([run_dir], tmp_path / "report", group_by="fusion").read_text()
+    assert "| gpoe | 1 |" in report and (tmp_path / "report" / "transfer.png").exists()
+    assert (tmp_path / "report" / "learning_curves.png").exists()
+
+
+def test_dump_latents_and_tsne(trained_run, tmp_path):
+    run_dir, _ = trained_run
+    panels = _script("dump_latents").main([str(run_dir), "--parts", "part1", "part2", "--episodes", "1",
+                                           "--max-steps", "8", "--perplexity", "5", "--out", str(tmp_path)])
+    data = np.load(tmp_path / "latents_gpoe.npz")
+    assert data["z_joint"].shape[1] == 8 and len(data["part"]) == len(data["z_joint"]) >= 4
+    assert set(data["part"]) == {"part1", "part2"} and list(panels) == ["gpoe"]
+    assert (tmp_path / "tsne.png").stat().st_size > 0
+
+
+def test_markdown_without_rows_of_a_column():
+    rows = [dict(method="m", part="part2", board="pcb1", test_case=1, l_xy_mm=0.0, l_psi_deg=0.0, trials=2,
+                 successes=1, success_rate=0.5, mean_time_s=2.0, std_time_s=0.0, seed=0)]
+    md = scenario_markdown("transferability", rows)
+    assert "| **m** | 50 |" in md and "| SAC (thesis) | 6 |" in md and "| **m** | 2.00 |" in md
+
+
+def _thesis_table(text, caption):
+    """Numeric rows {method: [values]} of the markdown tables right after `caption` in the thesis."""
+    start = text.index(caption)
+    rows = {}
+    for line in text[start:start + 6000].splitlines()[1:]:
+        if line.startswith("|"):
+            cells = [re.sub(r"</?b>", "", c).strip() for c in line.strip("|").split("|")]
+            if cells and all(re.fullmatch(r"[0-9.]+", c) for c in cells[1:]) and len(cells) > 1:
+                rows.setdefault(cells[0], []).append([float(c) for c in cells[1:]])
+        elif rows and line.startswith("#"):
+            break
+    return rows
+
+
+@pytest.mark.skipif(not THESIS.exists(), reason="thesis text not available")
+def test_thesis_numbers_match_the_thesis_text():
+    text = THESIS.read_text()
+    t41 = _thesis_table(text, "Table 4.1:")
+    for method, values in THESIS_TABLES["robustness"]["success"].items():
+        assert t41[method][0] == values + THESIS_TABLES["robustness"]["time"][method]
+    t42 = _thesis_table(text, "Table 4.2:")
+    for method in THESIS_TABLES["transferability"]["success"]:
+        assert t42[method] == [THESIS_TABLES["transferability"]["success"][method],
+                               THESIS_TABLES["transferability"]["time"][method]]
+    t43 = _thesis_table(text, "Table 4.3:")
+    assert t43["Success Rate [%]"][0] == THESIS_TABLES["cross_domain"]["success"]["MVDeepMDP"]
+    assert t43["Mean Time [s]"][0] == THESIS_TABLES["cross_domain"]["time"]["MVDeepMDP"]
+    assert set(SCENARIOS) == set(THESIS_TABLES)
+
+
+def test_transfer_eval_of_a_sac_checkpoint(tmp_path):
+    from peginsert.pipelines.sac import train as train_sac
+
+    with initialize_config_dir(config_dir=CONFIGS, version_base=None):
+        cfg = compose(config_name="train", overrides=[
+            "pipeline=sac_state", "collector=sync", "progress=false", "model.hidden=[16,16]", "eval.trials=0",
+            "train.total_env_steps=120", "train.learning_starts=100", "collector.init_random_frames=100",
+            "report.baselines_dir=null", "logger.backends=[csv]"])
+    train_sac(cfg, tmp_path)
+    results = run_transfer(tmp_path, scenarios=["robustness", "cross_domain"], trials=1, parts=["part1", "block1"],
+                           out_dir=tmp_path / "zero_shot", progress=False)
+    assert [(r["part"], r["board"]) for r in results["robustness"]] == [("part1", "pcba1"), ("part1", "pcb2")]
+    assert [(r["part"], r["board"]) for r in results["cross_domain"]] == [("block1", "block_board")]
+    md = (tmp_path / "zero_shot" / "transfer.md").read_text()
+    assert "pcba1 (PCBA Layout 1)" in md and "| SVEA (thesis) | 100 | 100 |" in md and "Block 1" in md
+    assert load_rows(tmp_path / "zero_shot" / "cross_domain" / "eval.csv")[0]["method"] == "sac_state"
