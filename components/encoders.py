@@ -45,6 +45,7 @@ __all__ = [
     "GaussianHead",
     "StochasticImageEncoder",
     "StochasticStateEncoder",
+    "ln_silu_mlp",
     "MultimodalStochasticEncoder",
     "image_shape_from_spec",
     "feature_dim_from_spec",
@@ -523,6 +524,20 @@ class StochasticImageEncoder(nn.Module):
         return mean, std, e
 
 
+def ln_silu_mlp(in_features: int, hidden_sizes: Sequence[int]) -> tuple[nn.Sequential, int]:
+    """(Linear -> LayerNorm -> SiLU) x len(hidden_sizes), the MVDeepMDP block (thesis §4.1.3); returns
+    the network and its output width."""
+    hidden_sizes = tuple(int(h) for h in hidden_sizes)
+    if not hidden_sizes:
+        raise ValueError("hidden_sizes must contain at least one layer")
+    layers: list[nn.Module] = []
+    prev = int(in_features)
+    for h in hidden_sizes:
+        layers += [nn.Linear(prev, h), nn.LayerNorm(h), nn.SiLU()]
+        prev = h
+    return nn.Sequential(*layers), prev
+
+
 class StochasticStateEncoder(nn.Module):
     r"""State modality encoder of MVDeepMDP (thesis §4.1.3).
 
@@ -545,15 +560,7 @@ class StochasticStateEncoder(nn.Module):
         name: str = "state",
     ) -> None:
         super().__init__()
-        hidden_sizes = tuple(int(h) for h in hidden_sizes)
-        if not hidden_sizes:
-            raise ValueError("hidden_sizes must contain at least one layer")
-        layers: list[nn.Module] = []
-        prev = int(in_features)
-        for h in hidden_sizes:
-            layers += [nn.Linear(prev, h), nn.LayerNorm(h), nn.SiLU()]
-            prev = h
-        self.mlp = nn.Sequential(*layers)
+        self.mlp, prev = ln_silu_mlp(in_features, hidden_sizes)
         self.head = GaussianHead(
             in_features=prev,
             out_features=latent_dim,

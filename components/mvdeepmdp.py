@@ -52,6 +52,7 @@ from .encoders import (
     THESIS_IMAGE_CHANNELS,
     GaussianHead,
     MultimodalStochasticEncoder,
+    ln_silu_mlp,
     make_multimodal_stochastic_encoder,
 )
 from .fusion import GPoE, MoE, NaiveMean, PoE, UniformMixture
@@ -120,18 +121,6 @@ def diag_gaussian_kl(
 # --------------------------------------------------------------------------------------------------
 
 
-def _ln_silu_mlp(in_features: int, hidden_sizes: Sequence[int]) -> tuple[nn.Sequential, int]:
-    hidden_sizes = tuple(int(h) for h in hidden_sizes)
-    if not hidden_sizes:
-        raise ValueError("hidden_sizes must contain at least one layer")
-    layers: list[nn.Module] = []
-    prev = int(in_features)
-    for h in hidden_sizes:
-        layers += [nn.Linear(prev, h), nn.LayerNorm(h), nn.SiLU()]
-        prev = h
-    return nn.Sequential(*layers), prev
-
-
 class GaussianMLP(nn.Module):
     r"""``h = MLP_{LN+SiLU}(x)``, ``(mu, sigma) = GaussianHead(h)``; ``forward`` -> ``(mu, sigma, h)``."""
 
@@ -146,7 +135,7 @@ class GaussianMLP(nn.Module):
         log_std_bounds: Sequence[float] = (-5.0, 2.0),
     ) -> None:
         super().__init__()
-        self.mlp, self.hidden_dim = _ln_silu_mlp(in_features, hidden_sizes)
+        self.mlp, self.hidden_dim = ln_silu_mlp(in_features, hidden_sizes)
         self.head = GaussianHead(
             in_features=self.hidden_dim,
             out_features=latent_dim,
@@ -235,7 +224,7 @@ class RewardDecoder(nn.Module):
         super().__init__()
         if not std > 0:
             raise ValueError(f"reward std must be > 0, got {std}")
-        self.mlp, width = _ln_silu_mlp(int(latent_dim) + int(action_dim), hidden_sizes)
+        self.mlp, width = ln_silu_mlp(int(latent_dim) + int(action_dim), hidden_sizes)
         self.out = nn.Linear(width, 1)
         self.std = float(std)
         self.latent_dim = int(latent_dim)

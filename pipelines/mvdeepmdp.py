@@ -21,7 +21,6 @@ checkpoint (used by pipelines/transfer.py and scripts/dump_latents.py).
 from __future__ import annotations
 
 import functools
-import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -41,8 +40,7 @@ from peginsert.pipelines.checkpoint import load_checkpoint
 from peginsert.pipelines.collection import make_collector
 from peginsert.pipelines.loggers import RunLoggers
 from peginsert.pipelines.offpolicy import OffPolicyLoop
-from peginsert.pipelines.report import write_run_report
-from peginsert.pipelines.sac import final_evaluation, seed_everything
+from peginsert.pipelines.sac import run_and_report, seed_everything
 
 __all__ = ["EvalPolicy", "build", "build_agent", "load_policy", "make_env_factory", "make_state_transform",
            "train"]
@@ -145,21 +143,9 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     """Train, checkpoint, evaluate on the test cases and write the report; returns the summary."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    model, updater, loop, env_kwargs = build(cfg, run_dir)
-    if cfg.resume:
-        path = loop.checkpoint_path if cfg.resume == "auto" else Path(cfg.resume)
-        if path.exists() or cfg.resume != "auto":
-            loop.resume(path)
-    summary = loop.run()
-    (run_dir / "history.json").write_text(json.dumps(loop.history))
+    _, updater, loop, env_kwargs = build(cfg, run_dir)
     policy = EvalPolicy(updater.policy, make_state_transform(cfg, del_keys=False))
-    rows = final_evaluation(cfg, policy, env_kwargs, run_dir) if cfg.eval.trials > 0 else []
-    summary = {k: float(v) for k, v in summary.items()}
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    write_run_report(run_dir, name=str(cfg.pipeline.name), history=loop.history, rows=rows, summary=summary,
-                     baselines_dir=cfg.report.baselines_dir)
-    return summary
-
+    return run_and_report(cfg, run_dir, loop, policy, env_kwargs)
 
 def load_policy(cfg: DictConfig, checkpoint: str | Path, observation_spec=None, action_spec=None):
     """(EvalPolicy, model) of a trained run: rebuild from `cfg`, restore `checkpoint` (no RNG restore).

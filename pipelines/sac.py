@@ -76,20 +76,25 @@ def final_evaluation(cfg: DictConfig, policy, env_kwargs: dict[str, Any], run_di
     return rows
 
 
-def train(cfg: DictConfig, run_dir: str | Path) -> dict:
-    """Train, checkpoint, evaluate on the test cases and write the report; returns the summary."""
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    modules, loop, env_kwargs = build(cfg, run_dir)
+def run_and_report(cfg: DictConfig, run_dir: Path, loop: OffPolicyLoop, policy, env_kwargs: dict[str, Any]) -> dict:
+    """Resume if asked, run the learner loop, evaluate `policy` on the test cases and write the report."""
     if cfg.resume:
         path = loop.checkpoint_path if cfg.resume == "auto" else Path(cfg.resume)
         if path.exists() or cfg.resume != "auto":
             loop.resume(path)
     summary = loop.run()
     (run_dir / "history.json").write_text(json.dumps(loop.history))
-    rows = final_evaluation(cfg, modules.policy, env_kwargs, run_dir) if cfg.eval.trials > 0 else []
+    rows = final_evaluation(cfg, policy, env_kwargs, run_dir) if cfg.eval.trials > 0 else []
     summary = {k: float(v) for k, v in summary.items()}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     write_run_report(run_dir, name=str(cfg.pipeline.name), history=loop.history, rows=rows, summary=summary,
                      baselines_dir=cfg.report.baselines_dir)
     return summary
+
+
+def train(cfg: DictConfig, run_dir: str | Path) -> dict:
+    """Train, checkpoint, evaluate on the test cases and write the report; returns the summary."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    modules, loop, env_kwargs = build(cfg, run_dir)
+    return run_and_report(cfg, run_dir, loop, modules.policy, env_kwargs)
