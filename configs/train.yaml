@@ -2,6 +2,7 @@
 # python scripts/train.py -m pipeline=sac_state seed=0,1,2,3,4          (a sweep; then scripts/report.py)
 # python scripts/train.py -m pipeline=mvdeepmdp fusion=gpoe,poe,moe,naive seed=0,1,2  (then scripts/fusion_report.py)
 defaults:
+  - _self_              # first: the groups and the pipeline preset below override these values
   - env: train
   - model: sac_cpu
   - loss: sac
@@ -14,9 +15,9 @@ defaults:
   - ablation: none             #   fusion=gpoe|poe|moe|naive, ablation=none|no_reward|no_views|no_joint_gpoe,
   - state_processing: independent  # state_processing=independent|concat|symlog
   - pipeline: sac_cpu   # a preset: selects model/buffer options and sets env/train values
-  - _self_
 
 seed: 0
+env_transforms: []  # TorchRL transforms on the training env (_target_ + args); eval applies them too
 threads: 1          # torch threads of the learner (the actor process steps the env on the other core)
 progress: true
 resume: null        # a checkpoint path, or "auto": this run directory's checkpoints/last.pt if present

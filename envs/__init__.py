@@ -21,7 +21,8 @@ def make_env(part="part1", board=None, test_case=None, pixels=True, image_size=6
             `pcba1`, `block_board`), spec objects, mappings or YAML paths; `board=None` takes the
             part's default board.
         test_case: 1..7 fixes the initial-pose disturbance (l_xy, l_psi) to thesis Table 3.2.
-        pixels, image_size: render the two wrist cameras at image_size x image_size.
+        pixels, image_size: render the two wrist cameras at image_size x image_size, or (height, width)
+            when a pair is given (thesis: 512 x 1024 raw frames, downsampled by ImageDownsample).
         seed: seeds the reset procedure (grasp offset, disturbance); same seed, same trajectory.
         grasp_noise_mm, grasp_noise_deg: in-hand offset range U(-g, g) in xy and yaw (0 disables).
         **overrides: MDP (`l_xy_mm`, `l_psi_deg`, `z_init_mm`, `max_steps`, `reward_alpha`, ...),

@@ -29,7 +29,7 @@ class EnvSettings:
     part: PartSpec
     board: BoardSpec
     pixels: bool = True
-    image_size: int = 64
+    image_size: int | tuple[int, int] = 64  # square side, or (height, width) of the raw camera frames
     grasp_noise_mm: float = DEFAULT_GRASP_NOISE_MM
     grasp_noise_deg: float = DEFAULT_GRASP_NOISE_DEG
     mdp: MDPConfig = MDPConfig()
@@ -43,8 +43,17 @@ class EnvSettings:
     camera_fovy_deg: float = 42.0
 
     def __post_init__(self):
-        if not isinstance(self.image_size, int) or self.image_size < 8:
-            raise ValueError(f"image_size must be an int >= 8, got {self.image_size!r}")
+        size = self.image_size
+        shape = (size, size) if isinstance(size, int) else tuple(size)
+        if len(shape) != 2 or not all(isinstance(v, int) and v >= 8 for v in shape):
+            raise ValueError(f"image_size must be an int >= 8 or (height, width) ints >= 8, got {size!r}")
+        object.__setattr__(self, "image_size", size if isinstance(size, int) else shape)
+
+    @property
+    def image_shape(self) -> tuple[int, int]:
+        """(height, width) of the camera frames."""
+        size = self.image_size
+        return (size, size) if isinstance(size, int) else size
         if self.physics_timestep <= 0:
             raise ValueError(f"physics_timestep must be > 0, got {self.physics_timestep}")
         if self.friction is not None and self.friction < 0:
@@ -59,7 +68,7 @@ ALLOWED_OVERRIDES = sorted(_MDP_FIELDS | _GAIN_FIELDS | _SETTING_FIELDS | {"curr
 
 
 def make_settings(part: str | PartSpec | Mapping = "part1", board: str | BoardSpec | Mapping | None = None,
-                  test_case: int | None = None, pixels: bool = True, image_size: int = 64,
+                  test_case: int | None = None, pixels: bool = True, image_size: int | tuple[int, int] = 64,
                   grasp_noise_mm: float = DEFAULT_GRASP_NOISE_MM, grasp_noise_deg: float = DEFAULT_GRASP_NOISE_DEG,
                   **overrides: Any) -> EnvSettings:
     """Validate the `make_env` arguments into `EnvSettings` (see `make_env` for their meaning)."""
@@ -110,7 +119,7 @@ def build_dm_env(settings: EnvSettings, seed: int | None = 0):
     mount = CameraMount(settings.camera_tilt_deg, settings.camera_distance_mm, settings.camera_fovy_deg)
     cut_radius = settings.mdp.workspace_radius_mm + settings.part.radius + 2 * settings.grasp_noise_mm + 3.0
     xml, assets = build_scene(settings.part, settings.board, catalogue, camera=mount,
-                              render_size=settings.image_size, cut_radius_mm=cut_radius)
+                              render_size=max(settings.image_shape), cut_radius_mm=cut_radius)
     physics = InsertionPhysics.from_xml_string(xml, assets)
     physics.model.opt.timestep = settings.physics_timestep
     if settings.friction is not None:
@@ -119,7 +128,7 @@ def build_dm_env(settings: EnvSettings, seed: int | None = 0):
     mdp = InsertionMDP(settings.mdp, curriculum=settings.curriculum)
     task = InsertionTask(settings.part, settings.board, mdp, grasp_noise_mm=settings.grasp_noise_mm,
                          grasp_noise_deg=settings.grasp_noise_deg, pixels=settings.pixels,
-                         image_size=settings.image_size, random=seed)
+                         image_shape=settings.image_shape, random=seed)
     ticks = int(round(0.1 / physics.timestep()))  # agent at 10 Hz
     env = control.Environment(physics, task, n_sub_steps=ticks, time_limit=float("inf"), legacy_step=False)
     return env, task

@@ -47,7 +47,7 @@ class InsertionGymEnv(gymnasium.Env):
         state = {k: spaces.Box(-np.inf, np.inf, (6,), np.float32) for k in ("pose", "twist", "wrench")}
         if pixels:
             for k in ("camera_0", "camera_1"):
-                state[k] = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+                state[k] = spaces.Box(0, 255, (*self.settings.image_shape, 3), np.uint8)
         self.observation_space = spaces.Dict(state)
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
         self._last_obs = None
@@ -74,7 +74,7 @@ class InsertionGymEnv(gymnasium.Env):
         return dict(timestep.observation), float(timestep.reward), outcome.terminated, outcome.truncated, info
 
     def render(self):
-        return self._dm_env.physics.render(self.settings.image_size, self.settings.image_size, camera_id="camera_0")
+        return self._dm_env.physics.render(*self.settings.image_shape, camera_id="camera_0")
 
 
 def register_envs() -> None:

@@ -25,13 +25,13 @@ class InsertionTask(base.Task):
     """Insert the held part into its footprint on the board (thesis §3.1, Algorithm 6)."""
 
     def __init__(self, part: PartSpec, board: BoardSpec, mdp: InsertionMDP, *, grasp_noise_mm: float,
-                 grasp_noise_deg: float, pixels: bool, image_size: int, random=None):
+                 grasp_noise_deg: float, pixels: bool, image_shape: tuple[int, int], random=None):
         super().__init__(random=random)
         if grasp_noise_mm < 0 or grasp_noise_deg < 0:
             raise ValueError(f"grasp noise must be >= 0, got {grasp_noise_mm} mm, {grasp_noise_deg} deg")
         self.part, self.board, self.mdp = part, board, mdp
         self.grasp_noise_mm, self.grasp_noise_deg = grasp_noise_mm, grasp_noise_deg
-        self.pixels, self.image_size = pixels, image_size
+        self.pixels, self.image_shape = pixels, tuple(image_shape)
         footprint = board.footprint_of(part)
         self.holes_m = [Rect(h.x0 * MM, h.y0 * MM, h.x1 * MM, h.y1 * MM)
                         for h in pin_holes(part, footprint, board.clearance)]
@@ -84,7 +84,7 @@ class InsertionTask(base.Task):
         obs["wrench"] = np.concatenate([wrench[:3], wrench[3:] / MM]).astype(np.float32)  # N, N mm
         if self.pixels:
             for name in CAMERAS:
-                obs[name] = np.ascontiguousarray(physics.render(self.image_size, self.image_size, camera_id=name))
+                obs[name] = np.ascontiguousarray(physics.render(*self.image_shape, camera_id=name))
         return obs
 
     def get_reward(self, physics: InsertionPhysics) -> float:

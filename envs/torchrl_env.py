@@ -37,9 +37,9 @@ class InsertionEnv(EnvBase):
             device=self.device,
         )
         if settings.pixels:
-            size = settings.image_size
+            height, width = settings.image_shape
             for key in CAMERAS:
-                observation[key] = Bounded(0, 255, (size, size, 3), dtype=torch.uint8, device=self.device)
+                observation[key] = Bounded(0, 255, (height, width, 3), dtype=torch.uint8, device=self.device)
         for key in FLAG_KEYS:
             observation[key] = Categorical(2, (1,), dtype=torch.bool, device=self.device)
         self.observation_spec = observation

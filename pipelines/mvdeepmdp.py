@@ -20,24 +20,20 @@ checkpoint (used by pipelines/transfer.py and scripts/dump_latents.py).
 
 from __future__ import annotations
 
-import functools
-from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
 
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDictBase
-from tensordict.nn import InteractionType, set_interaction_type
 from torch import nn
 
 from peginsert.components.elbo_loss import MVDeepMDPUpdater
 from peginsert.components.mvdeepmdp import MVDeepMDP
 from peginsert.components.transforms import StateGrouping
-from peginsert.envs import make_env
 from peginsert.pipelines.checkpoint import load_checkpoint
 from peginsert.pipelines.collection import make_collector
+from peginsert.pipelines.env_factory import EvalPolicy, eval_transform
+from peginsert.pipelines.env_factory import make_env_factory as shared_env_factory
 from peginsert.pipelines.loggers import RunLoggers
 from peginsert.pipelines.offpolicy import OffPolicyLoop
 from peginsert.pipelines.sac import run_and_report, seed_everything
@@ -59,23 +55,13 @@ def make_state_transform(cfg: DictConfig, *, del_keys: bool = True) -> StateGrou
     return StateGrouping(mode, in_keys=STATE_KEYS, out_key="state", del_keys=del_keys)
 
 
-def _transformed_env(env_kwargs: Mapping[str, Any], mode: str | None, **kwargs):
-    """Module-level (picklable for the Ape-X actor processes) env factory."""
-    env = make_env(**env_kwargs, **kwargs)
-    if mode in (None, "independent"):
-        return env
-    from torchrl.envs import TransformedEnv
-
-    return TransformedEnv(env, StateGrouping(mode, in_keys=STATE_KEYS, out_key="state"))
-
-
 def make_env_factory(cfg: DictConfig, *, seed: int | None = None):
-    """(env factory, make_env kwargs): `make_env(**cfg.env)` wrapped in the state-processing transform."""
-    env_kwargs = OmegaConf.to_container(cfg.env, resolve=True)
+    """(env factory, make_env kwargs): the shared training env with the §4.6 state processing appended."""
     sp = cfg.get("state_processing") or {"mode": "independent"}
-    factory = functools.partial(_transformed_env, env_kwargs, str(sp["mode"]),
-                                seed=int(cfg.seed if seed is None else seed), device="cpu")
-    return factory, env_kwargs
+    mode = str(sp["mode"])
+    extra = [] if mode == "independent" else [{"_target_": "peginsert.components.transforms.StateGrouping",
+                                               "mode": mode, "in_keys": list(STATE_KEYS), "out_key": "state"}]
+    return shared_env_factory(cfg, extra, seed=seed)
 
 
 # --- model + updater ----------------------------------------------------------------------------------
@@ -98,25 +84,6 @@ def build_agent(cfg: DictConfig, observation_spec, action_spec) -> tuple[MVDeepM
 def checkpointed_modules(model: MVDeepMDP, updater: MVDeepMDPUpdater) -> dict[str, nn.Module]:
     """What a checkpoint holds: the representation and the SAC loss (actor, critics, targets, alpha)."""
     return {"model": model, "sac": updater.sac_loss}
-
-
-class EvalPolicy(nn.Module):
-    """Evaluation/deployment policy on *raw* env tensordicts: the state processing (the training env
-    applied it, `evaluate` builds plain envs), then `policy` under DETERMINISTIC interaction
-    (z_joint = fused mean, action = the actor's mode)."""
-
-    def __init__(self, policy: nn.Module, transform: nn.Module | None = None,
-                 interaction: InteractionType = InteractionType.DETERMINISTIC):
-        super().__init__()
-        self.policy = policy
-        self.transform = transform
-        self.interaction = interaction
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        with set_interaction_type(self.interaction):
-            if self.transform is not None:
-                tensordict = self.transform(tensordict)
-            return self.policy(tensordict)
 
 
 # --- pipeline -----------------------------------------------------------------------------------------
@@ -144,7 +111,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     _, updater, loop, env_kwargs = build(cfg, run_dir)
-    policy = EvalPolicy(updater.policy, make_state_transform(cfg, del_keys=False))
+    policy = EvalPolicy(updater.policy, eval_transform(cfg, [make_state_transform(cfg, del_keys=False)]))
     return run_and_report(cfg, run_dir, loop, policy, env_kwargs)
 
 def load_policy(cfg: DictConfig, checkpoint: str | Path, observation_spec=None, action_spec=None):
@@ -156,6 +123,6 @@ def load_policy(cfg: DictConfig, checkpoint: str | Path, observation_spec=None, 
         probe.close()
     model, updater = build_agent(cfg, observation_spec, action_spec)
     load_checkpoint(checkpoint, modules=checkpointed_modules(model, updater), optimizers={}, restore_rng=False)
-    policy = EvalPolicy(updater.policy, make_state_transform(cfg, del_keys=False))
+    policy = EvalPolicy(updater.policy, eval_transform(cfg, [make_state_transform(cfg, del_keys=False)]))
     policy.eval()
     return policy, model

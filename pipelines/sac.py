@@ -13,7 +13,6 @@ pieces it would configure (SACLoss, SoftUpdate, collectors, PER, loggers) are us
 
 from __future__ import annotations
 
-import functools
 import json
 import random
 from pathlib import Path
@@ -24,8 +23,9 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from peginsert.envs import make_env
+from peginsert.pipelines.checkpoint import load_checkpoint
 from peginsert.pipelines.collection import make_collector
+from peginsert.pipelines.env_factory import EvalPolicy, eval_transform, make_env_factory
 from peginsert.pipelines.evaluation import evaluate, plot_test_cases, write_csv, write_markdown_table
 from peginsert.pipelines.loggers import RunLoggers
 from peginsert.pipelines.offpolicy import OffPolicyLoop
@@ -42,8 +42,7 @@ def build(cfg: DictConfig, run_dir: Path):
     """Env factory, SAC modules, updater, buffer, collector and learner loop from `cfg`."""
     torch.set_num_threads(int(cfg.threads))
     seed_everything(int(cfg.seed))
-    env_kwargs = OmegaConf.to_container(cfg.env, resolve=True)
-    env_factory = functools.partial(make_env, **env_kwargs, seed=int(cfg.seed), device="cpu")
+    env_factory, env_kwargs = make_env_factory(cfg)
     probe = env_factory()
     modules = instantiate(cfg.model)(probe.observation_spec, probe.action_spec)
     probe.close()
@@ -52,10 +51,8 @@ def build(cfg: DictConfig, run_dir: Path):
     collector = make_collector(env_factory, modules.policy, **OmegaConf.to_container(cfg.collector, resolve=True))
     collector.set_seed(int(cfg.seed))
     loggers = RunLoggers(run_dir, exp_name=str(cfg.pipeline.name), backends=list(cfg.logger.backends))
-    checkpointed = {"loss": updater.loss}
-    if modules.encoder is not None:
-        checkpointed["encoder"] = modules.encoder
-    loop = OffPolicyLoop(collector=collector, buffer=buffer, updater=updater, modules=checkpointed, loggers=loggers,
+    loop = OffPolicyLoop(collector=collector, buffer=buffer, updater=updater,
+                         modules=checkpointed_modules(modules, updater), loggers=loggers,
                          run_dir=run_dir, config=OmegaConf.to_container(cfg, resolve=True),
                          progress=bool(cfg.progress), **OmegaConf.to_container(cfg.train, resolve=True))
     return modules, loop, env_kwargs
@@ -97,4 +94,24 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     modules, loop, env_kwargs = build(cfg, run_dir)
-    return run_and_report(cfg, run_dir, loop, modules.policy, env_kwargs)
+    return run_and_report(cfg, run_dir, loop, EvalPolicy(modules.policy, eval_transform(cfg)), env_kwargs)
+
+
+def load_policy(cfg: DictConfig, checkpoint: str | Path) -> EvalPolicy:
+    """The deterministic evaluation policy of a trained SAC run (`cfg` as saved with it)."""
+    probe = make_env_factory(cfg)[0]()
+    modules = instantiate(cfg.model)(probe.observation_spec, probe.action_spec)
+    probe.close()
+    updater = instantiate(cfg.loss)(modules)
+    load_checkpoint(checkpoint, modules=checkpointed_modules(modules, updater), optimizers={}, restore_rng=False)
+    policy = EvalPolicy(modules.policy, eval_transform(cfg))
+    policy.eval()
+    return policy
+
+
+def checkpointed_modules(modules, updater) -> dict:
+    """What a SAC checkpoint holds: the loss (actor, critics, targets, log-alpha) and the encoder."""
+    saved = {"loss": updater.loss}
+    if modules.encoder is not None:
+        saved["encoder"] = modules.encoder
+    return saved

@@ -104,23 +104,9 @@ def load_run_config(run: str | Path) -> tuple[DictConfig, Path]:
 
 
 def _load_sac(cfg: DictConfig, checkpoint: Path):
-    from hydra.utils import instantiate
+    from peginsert.pipelines.sac import load_policy
 
-    from peginsert.envs import make_env
-    from peginsert.pipelines.checkpoint import load_checkpoint
-    from peginsert.pipelines.mvdeepmdp import EvalPolicy
-
-    probe = make_env(**OmegaConf.to_container(cfg.env, resolve=True), seed=0)
-    modules = instantiate(cfg.model)(probe.observation_spec, probe.action_spec)  # as pipelines.sac.build
-    probe.close()
-    updater = instantiate(cfg.loss)(modules)
-    saved = {"loss": updater.loss}
-    if modules.encoder is not None:
-        saved["encoder"] = modules.encoder
-    load_checkpoint(checkpoint, modules=saved, optimizers={}, restore_rng=False)
-    policy = EvalPolicy(modules.policy)
-    policy.eval()
-    return policy
+    return load_policy(cfg, checkpoint)
 
 
 def _load_mvdeepmdp(cfg: DictConfig, checkpoint: Path):

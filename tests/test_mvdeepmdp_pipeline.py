@@ -91,7 +91,8 @@ def test_sac_presets_ignore_the_mvdeepmdp_groups():
     thesis = config()
     with initialize_config_dir(config_dir=CONFIGS, version_base=None):
         full = compose(config_name="train", overrides=["pipeline=mvdeepmdp"])
-    assert list(full.model.image_channels) == [32, 64, 128, 256] and full.env.image_size == 128
+    assert list(full.model.image_channels) == [32, 64, 128, 256] and list(full.env.image_size) == [512, 1024]
+    assert full.env_transforms[0].factor == 8 and full.env_transforms[0].size == 128
     assert list(thesis.model.image_channels) == [4, 4, 4, 4] and full.fusion.module.hidden_dim == 1024
 
 

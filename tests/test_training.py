@@ -107,3 +107,15 @@ def test_bad_override_is_a_clear_error():
         config("env.prt=part1")
     with pytest.raises(ConfigCompositionException, match="sac_gpu"):
         config("pipeline=sac_gpu")
+
+
+def test_thesis_preset_downsamples_raw_frames_in_env_and_eval(tmp_path):
+    """pipeline=sac renders 512x1024 and downsamples /8 to 128x128 (§3.1); here a small analogue."""
+    cfg = config("pipeline=sac", "collector=sync", "env.image_size=[32,64]", "env_transforms.0.factor=2",
+                 "env_transforms.0.size=16", "model.image_channels=[4,4,4,4]", "train.total_env_steps=120",
+                 "train.updates_per_batch=1", "eval.test_cases=[1]", "eval.trials=1", "buffer.batch_size=8")
+    modules, loop, _ = build(cfg, tmp_path)
+    sample = loop.collector.env.rollout(2)
+    assert sample["camera_0"].shape[-3:] == (16, 16, 3)
+    summary = train(cfg, tmp_path / "run")  # the evaluation envs are raw 32x64: EvalPolicy downsamples
+    assert summary["updates"] == 3 and (tmp_path / "run" / "eval.csv").exists()

@@ -1,0 +1,82 @@
+"""Training envs with their TorchRL transforms, and the matching policy wrapper for plain envs.
+
+`cfg.env` holds the `make_env` keyword arguments and `cfg.env_transforms` a list of TorchRL
+transform configs (`_target_` + arguments), e.g. the thesis preset's `ImageDownsample(factor=8,
+size=128)` on 512 x 1024 frames. The factory is a module-level partial, so it pickles into the Ape-X
+actor processes. The evaluation harness builds plain envs; `EvalPolicy` applies the same transforms
+to their tensordicts before the policy, so a trained policy sees what it saw in training.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDictBase
+from tensordict.nn import InteractionType, set_interaction_type
+from torch import nn
+
+from peginsert.envs import make_env
+
+
+def make_transforms(transform_cfgs: Sequence[Mapping[str, Any]]):
+    """A TorchRL Compose of the configured transforms, or None when there are none."""
+    from torchrl.envs import Compose
+
+    transforms = [instantiate(dict(t)) for t in transform_cfgs]
+    return Compose(*transforms) if transforms else None
+
+
+def transformed_env(env_kwargs: Mapping[str, Any], transform_cfgs: Sequence[Mapping[str, Any]], **kwargs):
+    """`make_env(**env_kwargs, **kwargs)` wrapped in the configured transforms."""
+    env = make_env(**env_kwargs, **kwargs)
+    transform = make_transforms(transform_cfgs)
+    if transform is None:
+        return env
+    from torchrl.envs import TransformedEnv
+
+    return TransformedEnv(env, transform)
+
+
+def env_transform_cfgs(cfg: DictConfig) -> list[dict]:
+    transforms = cfg.get("env_transforms")
+    return [] if transforms is None else list(OmegaConf.to_container(transforms, resolve=True))
+
+
+def make_env_factory(cfg: DictConfig, extra_transforms: Sequence[Mapping[str, Any]] = (), *,
+                     seed: int | None = None):
+    """(env factory, make_env kwargs) of the training env: `cfg.env` + `cfg.env_transforms` + extras."""
+    env_kwargs = OmegaConf.to_container(cfg.env, resolve=True)
+    transforms = env_transform_cfgs(cfg) + [dict(t) for t in extra_transforms]
+    factory = functools.partial(transformed_env, env_kwargs, transforms,
+                                seed=int(cfg.seed if seed is None else seed), device="cpu")
+    return factory, env_kwargs
+
+
+def eval_transform(cfg: DictConfig, extra: Sequence[nn.Module | None] = ()):
+    """The training env's transforms as one module for raw env tensordicts (None when there are none)."""
+    from torchrl.envs import Compose
+
+    transforms = [instantiate(dict(t)) for t in env_transform_cfgs(cfg)] + [t for t in extra if t is not None]
+    return Compose(*transforms) if transforms else None
+
+
+class EvalPolicy(nn.Module):
+    """Evaluation/deployment policy on *raw* env tensordicts: the training env's transforms, then
+    `policy` under DETERMINISTIC interaction (the actor's mode; latent means for MVDeepMDP)."""
+
+    def __init__(self, policy: nn.Module, transform: nn.Module | None = None,
+                 interaction: InteractionType = InteractionType.DETERMINISTIC):
+        super().__init__()
+        self.policy = policy
+        self.transform = transform
+        self.interaction = interaction
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        with set_interaction_type(self.interaction):
+            if self.transform is not None:
+                tensordict = self.transform(tensordict)
+            return self.policy(tensordict)
