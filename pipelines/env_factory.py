@@ -22,11 +22,11 @@ from torch import nn
 from peginsert.envs import make_env
 
 
-def make_transforms(transform_cfgs: Sequence[Mapping[str, Any]]):
-    """A TorchRL Compose of the configured transforms, or None when there are none."""
+def make_transforms(transform_cfgs: Sequence[Mapping[str, Any]], extra: Sequence[nn.Module | None] = ()):
+    """A TorchRL Compose of the configured transforms (+ `extra` modules), or None when there are none."""
     from torchrl.envs import Compose
 
-    transforms = [instantiate(dict(t)) for t in transform_cfgs]
+    transforms = [instantiate(dict(t)) for t in transform_cfgs] + [t for t in extra if t is not None]
     return Compose(*transforms) if transforms else None
 
 
@@ -58,10 +58,7 @@ def make_env_factory(cfg: DictConfig, extra_transforms: Sequence[Mapping[str, An
 
 def eval_transform(cfg: DictConfig, extra: Sequence[nn.Module | None] = ()):
     """The training env's transforms as one module for raw env tensordicts (None when there are none)."""
-    from torchrl.envs import Compose
-
-    transforms = [instantiate(dict(t)) for t in env_transform_cfgs(cfg)] + [t for t in extra if t is not None]
-    return Compose(*transforms) if transforms else None
+    return make_transforms(env_transform_cfgs(cfg), extra)
 
 
 class EvalPolicy(nn.Module):
