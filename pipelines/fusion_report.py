@@ -4,7 +4,8 @@ Runs are grouped by one config choice (`group_by`: ``fusion`` (Fig. 4.5), ``abla
 ``state_processing`` (Fig. 4.8) or ``pipeline``), read from each run's ``.hydra/config.yaml`` (or
 the config stored in ``checkpoints/last.pt``). Top: training success-rate curves per group (mean over
 seeds, min-max band; ``history.json``), optionally truncated at ``max_env_steps`` (the thesis truncates
-at 20000 / 10000 env steps). Bottom: zero-shot success per part of a transfer scenario (the
+at 20000 / 10000 env steps). Tables: success per test case on the training part (``<run>/eval.csv``)
+and per part of a transfer scenario. Bottom: zero-shot success per part of the transfer scenario (the
 ``<run>/transfer/<scenario>/eval.csv`` files written by scripts/transfer_eval.py; default the
 second test scenario, transferability), mean over seeds with min-max error bars.
 
@@ -21,7 +22,7 @@ import numpy as np
 from peginsert.pipelines.evaluation import load_rows
 from peginsert.pipelines.report import first_reaching, load_run, plot_learning_curves
 
-__all__ = ["GROUP_KEYS", "group_runs", "plot_transfer_success", "run_config", "run_label", "transfer_table",
+__all__ = ["GROUP_KEYS", "group_runs", "plot_transfer_success", "run_config", "run_label", "success_table",
            "write_fusion_report"]
 
 GROUP_KEYS = ("fusion", "ablation", "state_processing", "pipeline")
@@ -52,7 +53,8 @@ def run_label(run_dir: str | Path, group_by: str = "fusion") -> str:
 
 def group_runs(run_dirs: Sequence[str | Path], group_by: str = "fusion",
                scenario: str = "transferability") -> dict[str, list[dict]]:
-    """{label: [run (pipelines.report.load_run) + "transfer_rows"]}, labels in first-seen order."""
+    """{label: [run (pipelines.report.load_run: "rows" are its own test cases) + "transfer_rows"]},
+    labels in first-seen order."""
     groups: dict[str, list[dict]] = {}
     for d in run_dirs:
         run = load_run(d)
@@ -62,18 +64,39 @@ def group_runs(run_dirs: Sequence[str | Path], group_by: str = "fusion",
     return groups
 
 
-def transfer_table(groups: Mapping[str, Sequence[Mapping]]) -> tuple[list[str], dict[str, dict[str, list[float]]]]:
-    """(parts, {label: {part: success rates of the seeds}}) from the runs' transfer rows."""
-    parts: list[str] = []
+def _natural_key(value) -> tuple:
+    text = str(value)
+    stem = text.rstrip("0123456789")
+    return stem, int("0" + text[len(stem):])
+
+
+def success_table(groups: Mapping[str, Sequence[Mapping]], rows_key: str = "transfer_rows",
+                  column: str = "part") -> tuple[list[str], dict[str, dict[str, list[float]]]]:
+    """(columns, {label: {column value: success rates of the seeds}}) from each run's ``rows_key``
+    rows, e.g. parts of the transfer rows or test cases (``column="test_case"``) of the eval rows."""
+    columns: list[str] = []
     table: dict[str, dict[str, list[float]]] = {}
     for label, runs in groups.items():
         for run in runs:
-            for row in run["transfer_rows"]:
-                if row["part"] not in parts:
-                    parts.append(row["part"])
-                table.setdefault(label, {}).setdefault(row["part"], []).append(float(row["success_rate"]))
-    parts.sort(key=lambda s: (s.rstrip("0123456789"), int("0" + s[len(s.rstrip("0123456789")):])))
-    return parts, table
+            for row in run[rows_key]:
+                key = str(row[column])
+                if key not in columns:
+                    columns.append(key)
+                table.setdefault(label, {}).setdefault(key, []).append(float(row["success_rate"]))
+    columns.sort(key=_natural_key)
+    return columns, table
+
+
+def _markdown_rates(group_by: str, columns: Sequence[str], table: Mapping[str, Mapping[str, Sequence[float]]],
+                    header: Sequence[str]) -> list[str]:
+    """Rows ``| label | mean (min-max) per column | mean |`` in percent."""
+    lines = [f"| {group_by} | " + " | ".join(header) + " | mean |", "|---" * (len(columns) + 2) + "|"]
+    for label, cells in table.items():
+        vals = [np.asarray(cells.get(c, []), dtype=float) * 100 for c in columns]
+        text = [f"{v.mean():.0f} ({v.min():.0f}-{v.max():.0f})" if v.size else "-" for v in vals]
+        means = [v.mean() for v in vals if v.size]
+        lines.append(f"| {label} | " + " | ".join(text) + f" | {np.mean(means):.1f} |")
+    return lines
 
 
 def plot_transfer_success(parts: Sequence[str], table: Mapping[str, Mapping[str, Sequence[float]]],
@@ -125,16 +148,15 @@ def write_fusion_report(run_dirs: Sequence[str | Path], out_dir: str | Path, *, 
         first = [first_reaching(run["history"]) for run in runs]
         lines.append(f"| {label} | {len(runs)} | {np.mean(steps):.0f} | "
                      + ", ".join(str(f["env_steps"]) if f else "-" for f in first) + " |")
-    parts, table = transfer_table(groups)
+    cases, in_domain = success_table(groups, "rows", "test_case")
+    if cases:
+        lines += ["", "## Test cases on the training part: success rate [%], mean over seeds (min-max)", ""]
+        lines += _markdown_rates(group_by, cases, in_domain, [f"TC{c}" for c in cases])
+    parts, table = success_table(groups, "transfer_rows", "part")
     if parts:
         plot_transfer_success(parts, table, out_dir / "transfer.png")
-        lines += ["", f"## Zero-shot {scenario}: success rate [%], mean over seeds (min-max)", "",
-                  f"| {group_by} | " + " | ".join(parts) + " | mean |", "|---" * (len(parts) + 2) + "|"]
-        for label, cells in table.items():
-            vals = [np.asarray(cells.get(p, []), dtype=float) * 100 for p in parts]
-            text = [f"{v.mean():.0f} ({v.min():.0f}-{v.max():.0f})" if v.size else "-" for v in vals]
-            means = [v.mean() for v in vals if v.size]
-            lines.append(f"| {label} | " + " | ".join(text) + f" | {np.mean(means):.0f} |")
+        lines += ["", f"## Zero-shot {scenario}: success rate [%], mean over seeds (min-max)", ""]
+        lines += _markdown_rates(group_by, parts, table, parts)
         lines += ["", "![transfer](transfer.png)"]
     else:
         lines += ["", f"(no `<run>/transfer/{scenario}/eval.csv` found: run scripts/transfer_eval.py first)"]

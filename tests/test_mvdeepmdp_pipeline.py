@@ -202,3 +202,29 @@ def test_transfer_eval_of_a_sac_checkpoint(tmp_path):
     md = (tmp_path / "zero_shot" / "transfer.md").read_text()
     assert "pcba1 (PCBA Layout 1)" in md and "| SVEA (thesis) | 100 | 100 |" in md and "Block 1" in md
     assert load_rows(tmp_path / "zero_shot" / "cross_domain" / "eval.csv")[0]["method"] == "sac_state"
+
+
+def test_fusion_report_tables_mean_and_range_over_seeds(tmp_path):
+    from peginsert.pipelines.evaluation import write_csv
+    from peginsert.pipelines.fusion_report import write_fusion_report
+
+    def row(part, tc, rate):
+        return dict(method="m", part=part, board="pcb1", test_case=tc, l_xy_mm=0.0, l_psi_deg=0.0, trials=10,
+                    successes=int(rate * 10), success_rate=rate, mean_time_s=1.0, std_time_s=0.0, seed=0)
+
+    runs = []
+    for name, fusion, rates in (("a", "poe", (0.6, 0.2)), ("b", "poe", (1.0, 0.4)), ("c", "moe", (0.0, 0.0))):
+        run = tmp_path / name
+        (run / ".hydra").mkdir(parents=True)
+        (run / ".hydra" / "config.yaml").write_text(f"fusion:\n  name: {fusion}\npipeline:\n  name: x\n")
+        (run / "history.json").write_text(json.dumps([{"env_steps": 100, "wall_time_s": 5.0, "train/success_rate": rates[0]}]))
+        write_csv([row("part1", 1, rates[0]), row("part1", 2, rates[1])], run / "eval.csv")
+        (run / "transfer" / "transferability").mkdir(parents=True)
+        write_csv([row("part10", 1, rates[0]), row("part2", 1, rates[1])],
+                  run / "transfer" / "transferability" / "eval.csv")
+        runs.append(run)
+    report = write_fusion_report(runs, tmp_path / "report").read_text()
+    # poe: TC1 (60+100)/2 = 80, TC2 (20+40)/2 = 30, mean 55; parts sorted naturally (part2 before part10)
+    assert "| poe | 80 (60-100) | 30 (20-40) | 55.0 |" in report
+    assert "| fusion | part2 | part10 | mean |" in report and "| poe | 30 (20-40) | 80 (60-100) | 55.0 |" in report
+    assert "| moe | 0 (0-0) | 0 (0-0) | 0.0 |" in report and "| fusion | TC1 | TC2 | mean |" in report
