@@ -143,7 +143,8 @@ def write_fusion_report(run_dirs: Sequence[str | Path], out_dir: str | Path, *, 
              f"| {group_by} | runs | env steps (mean) | first 90 % rolling success (env steps, per run) |",
              "|---|---|---|---|"]
     for label, runs in groups.items():
-        steps = [int(run["summary"].get("env_steps", run["history"][-1]["env_steps"] if run["history"] else 0))
+        # the history is rewritten at the end of every (resumed) run; summary.json only once evaluation is done
+        steps = [int(run["history"][-1]["env_steps"] if run["history"] else run["summary"].get("env_steps", 0))
                  for run in runs]
         first = [first_reaching(run["history"]) for run in runs]
         lines.append(f"| {label} | {len(runs)} | {np.mean(steps):.0f} | "
