@@ -31,6 +31,13 @@ def board_names() -> list[str]:
     return list(_load("boards.yaml"))
 
 
+def catalogue_order(name) -> tuple[str, int]:
+    """Sort key of catalogue-style names: ``part2`` before ``part10``."""
+    text = str(name)
+    stem = text.rstrip("0123456789")
+    return stem, int("0" + text[len(stem):])
+
+
 def _resolve(value, cls, catalogue: str, names):
     if isinstance(value, cls):
         return value

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from peginsert.envs.catalogue import catalogue_order
 from peginsert.pipelines.evaluation import load_rows
 from peginsert.pipelines.report import first_reaching, load_run, plot_learning_curves
 
@@ -64,12 +65,6 @@ def group_runs(run_dirs: Sequence[str | Path], group_by: str = "fusion",
     return groups
 
 
-def _natural_key(value) -> tuple:
-    text = str(value)
-    stem = text.rstrip("0123456789")
-    return stem, int("0" + text[len(stem):])
-
-
 def success_table(groups: Mapping[str, Sequence[Mapping]], rows_key: str = "transfer_rows",
                   column: str = "part") -> tuple[list[str], dict[str, dict[str, list[float]]]]:
     """(columns, {label: {column value: success rates of the seeds}}) from each run's ``rows_key``
@@ -83,7 +78,7 @@ def success_table(groups: Mapping[str, Sequence[Mapping]], rows_key: str = "tran
                 if key not in columns:
                     columns.append(key)
                 table.setdefault(label, {}).setdefault(key, []).append(float(row["success_rate"]))
-    columns.sort(key=_natural_key)
+    columns.sort(key=catalogue_order)
     return columns, table
 
 

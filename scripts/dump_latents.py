@@ -92,8 +92,9 @@ def plot_tsne(panels: dict[str, dict[str, np.ndarray]], path: str | Path, *, per
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    parts = sorted({str(p) for data in panels.values() for p in data["part"]},
-                   key=lambda s: (s.rstrip("0123456789"), int("0" + s[len(s.rstrip("0123456789")):])))
+    from peginsert.envs.catalogue import catalogue_order
+
+    parts = sorted({str(p) for data in panels.values() for p in data["part"]}, key=catalogue_order)
     colours = {p: plt.cm.tab10(i % 10) for i, p in enumerate(parts)}
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.2), squeeze=False)
     for ax, (label, data) in zip(axes[0], panels.items()):
