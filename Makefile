@@ -35,3 +35,28 @@ baselines: setup
 
 bench: setup
 	$(PY) scripts/bench_env.py --json
+
+# --- Chapter 3 experiments (issue 8): each target runs one experiment start to finish into results/<name>/
+# (rerunning resumes unfinished training seeds from their checkpoints). `make readme` regenerates the README
+# tables from results/.
+EXPERIMENT := $(PY) scripts/run_experiment.py
+BASELINE_METHODS := straight_down random_search spiral_search pose_servo
+.PHONY: results-baselines-thesis results-baselines-realistic results-sac-state-thesis results-sac-state-realistic \
+	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-ch3-figures readme
+
+results-baselines-thesis: setup
+	$(EXPERIMENT) baselines_thesis --methods $(BASELINE_METHODS) -- uncertainty=thesis eval.trials=100
+results-baselines-realistic: setup
+	$(EXPERIMENT) baselines_realistic --methods $(BASELINE_METHODS) -- uncertainty=realistic eval.trials=100
+results-sac-state-thesis: setup
+	$(EXPERIMENT) sac_state_thesis --seeds 0 1 2 --jobs 1 -- pipeline=sac_state uncertainty=thesis
+results-sac-state-realistic: setup
+	$(EXPERIMENT) sac_state_realistic --seeds 0 1 2 --jobs 1 -- pipeline=sac_state uncertainty=realistic
+results-sac-cpu-thesis: setup
+	$(EXPERIMENT) sac_cpu_thesis --seeds 0 1 2 --jobs 3 -- pipeline=sac_cpu uncertainty=thesis
+results-sac-cpu-realistic: setup
+	$(EXPERIMENT) sac_cpu_realistic --seeds 0 1 2 --jobs 3 -- pipeline=sac_cpu uncertainty=realistic
+results-camera-resolution: setup
+	$(PY) scripts/camera_resolution.py --out results/camera_resolution
+readme: setup
+	$(PY) scripts/readme_tables.py

@@ -55,7 +55,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-__all__ = ["HybridForceMotionBaseline", "RandomSearch", "SpiralSearch", "StraightDown"]
+__all__ = ["HybridForceMotionBaseline", "PoseServo", "RandomSearch", "SpiralSearch", "StraightDown"]
 
 DEFAULT_ACTION_LIMITS = (2.0, 2.0, 2.0, 1.0)  # mm, mm, mm, deg per step (thesis §3.1)
 
@@ -273,3 +273,54 @@ class SpiralSearch(HybridForceMotionBaseline):
 
     def extra_repr(self) -> str:
         return f"angle_step_rad={self.angle_step_rad}, radius_step_mm={self.radius_step_mm}, " + super().extra_repr()
+
+
+class PoseServo(HybridForceMotionBaseline):
+    """The programmed robot that trusts its target: servo x, y and yaw to the observed target (``pose`` = 0),
+    then press with the force loop. It reads the absolute offset in ``pose`` (unlike the searches), so it
+    measures what the pose alone achieves: with a hidden placement error it presses next to the holes.
+
+    While |xy| > `align_tol_mm` or |yaw| > `align_tol_deg` the tool holds its height (dz = 0) and moves
+    towards the target (a_xy = K_Pp R(psi)^T (0 - xy) / limits, a_psi = -K_Pp psi / limit); once aligned
+    the episode switches to the force loop on z, still servoing x, y and yaw (hybrid force/motion).
+
+    Args:
+        align_tol_mm, align_tol_deg: alignment needed before pressing.
+        **kwargs: `HybridForceMotionBaseline` arguments (`track_waypoints` is not used).
+    """
+
+    def __init__(self, *, align_tol_mm: float = 0.2, align_tol_deg: float = 0.5, **kwargs):
+        super().__init__(**kwargs)
+        if not (align_tol_mm > 0 and align_tol_deg > 0):
+            raise ValueError(f"alignment tolerances must be > 0, got align_tol_mm={align_tol_mm}, "
+                             f"align_tol_deg={align_tol_deg}")
+        self.align_tol_mm, self.align_tol_deg = float(align_tol_mm), float(align_tol_deg)
+
+    def _allocate(self, shape: torch.Size) -> None:
+        super()._allocate(shape)
+        self._pressing = torch.zeros(shape, dtype=torch.bool)
+
+    def _start_episodes(self, mask: torch.Tensor) -> None:
+        self._pressing = torch.where(mask, False, self._pressing)
+
+    def _act(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict = super()._act(tensordict)  # the force loop on z and the episode bookkeeping
+        pose = tensordict.get("pose").detach().to("cpu", torch.float64)
+        xy, yaw_deg = pose[..., :2], pose[..., 5]
+        lim_x, lim_y, _, lim_psi = self.action_limits
+        aligned = (xy.norm(dim=-1) <= self.align_tol_mm) & (yaw_deg.abs() <= self.align_tol_deg)
+        self._pressing = self._pressing | aligned
+        yaw = torch.deg2rad(yaw_deg)
+        c, s = torch.cos(yaw), torch.sin(yaw)
+        err = -self.position_gain * xy  # workspace frame, to the programmed target
+        action = tensordict.get("action").to(torch.float64).cpu().clone()
+        action[..., 0] = (c * err[..., 0] + s * err[..., 1]) / lim_x
+        action[..., 1] = (-s * err[..., 0] + c * err[..., 1]) / lim_y
+        action[..., 3] = -self.position_gain * yaw_deg / lim_psi
+        action[..., 2] = torch.where(self._pressing, action[..., 2], torch.zeros_like(action[..., 2]))
+        tensordict.set("action", action.clamp(-1.0, 1.0).to(device=tensordict.get("pose").device,
+                                                             dtype=torch.float32))
+        return tensordict
+
+    def extra_repr(self) -> str:
+        return f"align_tol_mm={self.align_tol_mm}, align_tol_deg={self.align_tol_deg}, " + super().extra_repr()

@@ -2,6 +2,7 @@
 # python scripts/evaluate.py -m policy=straight_down,random_search,spiral_search   (then scripts/report_baselines.py)
 defaults:
   - env: insertion
+  - uncertainty: thesis   # thesis|realistic|hard
   - policy: spiral_search
   - eval: default
   - _self_

@@ -4,6 +4,7 @@
 defaults:
   - _self_              # first: the groups and the pipeline preset below override these values
   - env: train
+  - uncertainty: thesis   # thesis|realistic|hard: hidden placement error and sensor noise
   - model: sac_cpu
   - loss: sac
   - buffer: prioritized

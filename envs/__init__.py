@@ -25,6 +25,12 @@ def make_env(part="part1", board=None, test_case=None, pixels=True, image_size=6
             when a pair is given (thesis: 512 x 1024 raw frames, downsampled by ImageDownsample).
         seed: seeds the reset procedure (grasp offset, disturbance); same seed, same trajectory.
         grasp_noise_mm, grasp_noise_deg: in-hand offset range U(-g, g) in xy and yaw (0 disables).
+        target_error_mm, target_error_deg (overrides): the board's hidden placement error against the
+            programmed target, U(-e, e) in x, y and yaw per episode; `pose` stays relative to the
+            programmed target, reward, success and cameras use the real board.
+        pose_noise_mm, pose_noise_deg, wrench_noise_n, wrench_noise_nmm (overrides): Gaussian noise std of
+            the `pose` observation (per agent step) and of the raw F/T reading (per control period, before
+            the 25 Hz filter). All uncertainty draws are seeded by `seed`; 0 disables each.
         **overrides: MDP (`l_xy_mm`, `l_psi_deg`, `z_init_mm`, `max_steps`, `reward_alpha`, ...),
             admittance (`stiffness`, `damping_ratio`, `inertia`, `rate_hz`), sensor (`ft_cutoff_hz`),
             physics (`physics_timestep`, `friction`), cameras (`camera_tilt_deg`, ...), `curriculum`.

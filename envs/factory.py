@@ -12,10 +12,13 @@ import os
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
+
 from peginsert.envs.admittance import AdmittanceGains
 from peginsert.envs.catalogue import get_board, get_part, part_names
 from peginsert.envs.mdp import InsertionMDP, MDPConfig, ZInitCurriculum, disturbance_of_test_case
 from peginsert.envs.specs import BoardSpec, PartSpec
+from peginsert.envs.uncertainty import UNCERTAINTY_FIELDS, Uncertainty
 
 # Calibrated so that the scripted baselines reproduce the thesis' pattern (README, "Calibration").
 DEFAULT_GRASP_NOISE_MM = 0.3
@@ -33,6 +36,7 @@ class EnvSettings:
     grasp_noise_mm: float = DEFAULT_GRASP_NOISE_MM
     grasp_noise_deg: float = DEFAULT_GRASP_NOISE_DEG
     mdp: MDPConfig = MDPConfig()
+    uncertainty: Uncertainty = Uncertainty()  # hidden placement error and sensor noise (0: the thesis cell)
     curriculum: ZInitCurriculum | None = None
     gains: AdmittanceGains = AdmittanceGains()
     ft_cutoff_hz: float = 25.0
@@ -64,7 +68,7 @@ _MDP_FIELDS = {f.name for f in dataclasses.fields(MDPConfig)}
 _GAIN_FIELDS = {"stiffness", "damping_ratio", "inertia", "rate_hz"}
 _SETTING_FIELDS = {"ft_cutoff_hz", "physics_timestep", "friction", "camera_tilt_deg", "camera_distance_mm",
                    "camera_fovy_deg"}
-ALLOWED_OVERRIDES = sorted(_MDP_FIELDS | _GAIN_FIELDS | _SETTING_FIELDS | {"curriculum"})
+ALLOWED_OVERRIDES = sorted(_MDP_FIELDS | _GAIN_FIELDS | _SETTING_FIELDS | set(UNCERTAINTY_FIELDS) | {"curriculum"})
 
 
 def make_settings(part: str | PartSpec | Mapping = "part1", board: str | BoardSpec | Mapping | None = None,
@@ -95,9 +99,11 @@ def make_settings(part: str | PartSpec | Mapping = "part1", board: str | BoardSp
     if test_case is not None and curriculum:
         raise ValueError("test cases start at z_init = 2 mm: curriculum must be off when test_case is given")
     gains = AdmittanceGains(**{k: v for k, v in overrides.items() if k in _GAIN_FIELDS})
+    uncertainty = Uncertainty(**{k: v for k, v in overrides.items() if k in UNCERTAINTY_FIELDS})
     return EnvSettings(part=part_spec, board=board_spec, pixels=pixels, image_size=image_size,
                        grasp_noise_mm=grasp_noise_mm, grasp_noise_deg=grasp_noise_deg,
-                       mdp=MDPConfig(**mdp_kwargs), curriculum=curriculum or None, gains=gains,
+                       mdp=MDPConfig(**mdp_kwargs), uncertainty=uncertainty, curriculum=curriculum or None,
+                       gains=gains,
                        **{k: v for k, v in overrides.items() if k in _SETTING_FIELDS})
 
 
@@ -117,7 +123,10 @@ def build_dm_env(settings: EnvSettings, seed: int | None = 0):
 
     catalogue = {name: get_part(name) for name in part_names()}
     mount = CameraMount(settings.camera_tilt_deg, settings.camera_distance_mm, settings.camera_fovy_deg)
-    cut_radius = settings.mdp.workspace_radius_mm + settings.part.radius + 2 * settings.grasp_noise_mm + 3.0
+    # The tool stays within R of the programmed target, which is up to sqrt(2) e from the real one.
+    cut_radius = (settings.mdp.workspace_radius_mm + settings.part.radius + 2 * settings.grasp_noise_mm + 3.0
+                  + np.sqrt(2.0) * settings.uncertainty.target_error_mm
+                  + np.deg2rad(settings.uncertainty.target_error_deg) * settings.mdp.workspace_radius_mm)
     xml, assets = build_scene(settings.part, settings.board, catalogue, camera=mount,
                               render_size=max(settings.image_shape), cut_radius_mm=cut_radius)
     physics = InsertionPhysics.from_xml_string(xml, assets)
@@ -128,6 +137,7 @@ def build_dm_env(settings: EnvSettings, seed: int | None = 0):
     mdp = InsertionMDP(settings.mdp, curriculum=settings.curriculum)
     task = InsertionTask(settings.part, settings.board, mdp, grasp_noise_mm=settings.grasp_noise_mm,
                          grasp_noise_deg=settings.grasp_noise_deg, pixels=settings.pixels,
+                         uncertainty=settings.uncertainty,
                          image_shape=settings.image_shape, random=seed)
     ticks = int(round(0.1 / physics.timestep()))  # agent at 10 Hz
     env = control.Environment(physics, task, n_sub_steps=ticks, time_limit=float("inf"), legacy_step=False)

@@ -142,15 +142,21 @@ class InsertionMDP:
         return Pose(position, np.array([0.0, 0.0, tool.rpy[2] + dpsi]))
 
     # --- reward and termination (eq. 3.1) ---------------------------------------------------------
-    def outcome(self, tool: Pose, pins_in_holes: bool, step: int) -> Outcome:
-        """`pins_in_holes`: every pin tip is inside its own hole (reported by the backend). Success needs
-        the TCP at or below the insertion pose (z_w <= 0) and every pin in its own hole."""
+    def outcome(self, tool: Pose, pins_in_holes: bool, step: int, true_tool: Pose | None = None) -> Outcome:
+        """`tool`: the TCP relative to the *programmed* target (what the robot knows); `true_tool`: relative
+        to the real board's insertion pose (None: the same, i.e. no placement error). `pins_in_holes`:
+        every pin tip is inside its own hole (reported by the backend).
+
+        Success (TCP at or below the real insertion pose, z_w <= 0, every pin in its own hole) and the
+        reward distance use the real board; the rotation limit and the workspace cylinder are the robot's
+        safety limits, enforced in the frame it knows."""
         c = self.config
-        if tool.position[2] <= 0.0 and pins_in_holes:
+        true_tool = tool if true_tool is None else true_tool
+        if true_tool.position[2] <= 0.0 and pins_in_holes:
             return Outcome(c.success_reward, True, False, True, "success")
         if np.any(np.abs(tool.rpy) > c.rotation_limit_deg):
             return Outcome(c.rotation_penalty, True, False, False, "rotation_limit")
-        reward = -float(np.tanh(c.reward_alpha * np.linalg.norm(tool.position)))
+        reward = -float(np.tanh(c.reward_alpha * np.linalg.norm(true_tool.position)))
         if np.hypot(tool.position[0], tool.position[1]) > c.workspace_radius_mm:
             return Outcome(reward, False, True, False, "left_workspace")
         if step >= c.max_steps:

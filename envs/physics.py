@@ -54,6 +54,7 @@ class InsertionPhysics(engine.Physics):
         self._rot = self.data.site_xmat[self._ids["ft"]].reshape(3, 3)  # sensor frame == tool frame
         self._raw = self.data.sensordata[:6]  # [force, torque] the flange exerts on the gripper, site frame
         self._twist = np.zeros(6)
+        self._wrench_noise_std, self._wrench_rng = np.zeros(6), None
         self.fused = fused
         self.fold_every = int(fold_every)
         self._state = np.zeros(18)
@@ -71,6 +72,20 @@ class InsertionPhysics(engine.Physics):
     def timestep(self) -> float:
         return self.controller.dt
 
+    def set_wrench_noise(self, std: np.ndarray, rng: np.random.Generator | None) -> None:
+        """Gaussian noise on the raw F/T reading [F (N), tau (Nm)], sensor frame, one draw per control
+        period, before the low-pass filter. `rng=None` or a zero `std` turns it off."""
+        std = np.asarray(std, dtype=float).reshape(6)
+        if not (np.all(np.isfinite(std)) and np.all(std >= 0)):
+            raise ValueError(f"wrench noise std must be 6 finite values >= 0, got {std.tolist()}")
+        self._wrench_noise_std = std
+        self._wrench_rng = rng if np.any(std > 0) else None
+
+    def _wrench_noise(self, nstep: int) -> np.ndarray | None:
+        if self._wrench_rng is None:
+            return None
+        return self._wrench_rng.standard_normal((nstep, 6)) * self._wrench_noise_std
+
     def step(self, nstep: int = 1) -> None:
         """Advance `nstep` control periods (raises dm_control's PhysicsError on instability)."""
         with self.check_invalid_state():
@@ -81,17 +96,19 @@ class InsertionPhysics(engine.Physics):
         if not (np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.controller.pose))):
             raise PhysicsError("non-finite state in the insertion cell")
 
-    def _measured_wrench(self) -> np.ndarray:
+    def _measured_wrench(self, noise: np.ndarray | None = None) -> np.ndarray:
         """External wrench at the TCP, tool frame: shift @ (static payload reading - raw reading); the
         static reading is linear in the gravity direction seen by the sensor, rot[2]."""
-        return self._gravity_map @ self._rot[2] - self._shift @ self._raw
+        raw = self._raw if noise is None else self._raw + noise
+        return self._gravity_map @ self._rot[2] - self._shift @ raw
 
     def _step_per_period(self, nstep: int) -> None:
         """Reference loop: sensor -> filterpy low-pass -> admittance -> servo set-point, each period."""
         m, d = self.model.ptr, self.data.ptr
-        for _ in range(nstep):
+        noise = self._wrench_noise(nstep)
+        for i in range(nstep):
             mujoco.mj_step(m, d, self.substeps)
-            filtered = self.wrench_filter.update(self._measured_wrench())
+            filtered = self.wrench_filter.update(self._measured_wrench(None if noise is None else noise[i]))
             generalized = np.concatenate([self._rot @ filtered[:3], filtered[3:]])
             self.data.ctrl[:] = self.controller.step(generalized)[_POSE_TO_JOINTS]
 
@@ -106,13 +123,19 @@ class InsertionPhysics(engine.Physics):
         state, raw, servo_ctrl = self._state, self._raw, self.data.ctrl
         tmp_a, tmp_b = self._tmp_a, self._tmp_b
         pose_slice = slice(6, 12)
+        noise = self._wrench_noise(nstep)
+        noisy_raw = np.empty(6)
         self._pack_state()
         for i in range(nstep):
             mujoco.mj_step(m, d, self.substeps)
             if i % self.fold_every == 0:
                 a_mat, b_mat, c_vec = self._fold()
             np.matmul(a_mat, state, out=tmp_a)
-            np.matmul(b_mat, raw, out=tmp_b)
+            if noise is None:
+                np.matmul(b_mat, raw, out=tmp_b)
+            else:
+                np.add(raw, noise[i], out=noisy_raw)
+                np.matmul(b_mat, noisy_raw, out=tmp_b)
             np.add(tmp_a, tmp_b, out=state)
             state += c_vec
             servo_ctrl[:] = state[pose_slice]

@@ -14,18 +14,25 @@ from dm_control.suite import base
 from peginsert.envs.board_geometry import Rect, pin_holes
 from peginsert.envs.mdp import InsertionMDP, Outcome, Pose, absolute_pose, relative_pose
 from peginsert.envs.physics import InsertionPhysics
-from peginsert.envs.poses import mat_to_euler
+from peginsert.envs.poses import euler_to_mat, mat_to_euler
 from peginsert.envs.specs import BoardSpec, PartSpec
+from peginsert.envs.uncertainty import EpisodeDraws, Uncertainty
 
 MM = 1e-3
 CAMERAS = ("camera_0", "camera_1")
 
 
 class InsertionTask(base.Task):
-    """Insert the held part into its footprint on the board (thesis §3.1, Algorithm 6)."""
+    """Insert the held part into its footprint on the board (thesis §3.1, Algorithm 6).
+
+    Two frames: the real insertion pose of the board (`target_pos`, `target_rot`: reward, success, and
+    what the cameras see) and the *programmed* target the robot believes in (`programmed_pos`,
+    `programmed_rot`), displaced from it by the episode's hidden placement error. The initial pose, the
+    `pose` observation, the workspace cylinder and the rotation limit live in the programmed frame."""
 
     def __init__(self, part: PartSpec, board: BoardSpec, mdp: InsertionMDP, *, grasp_noise_mm: float,
-                 grasp_noise_deg: float, pixels: bool, image_shape: tuple[int, int], random=None):
+                 grasp_noise_deg: float, pixels: bool, image_shape: tuple[int, int],
+                 uncertainty: Uncertainty = Uncertainty(), random=None):
         super().__init__(random=random)
         if grasp_noise_mm < 0 or grasp_noise_deg < 0:
             raise ValueError(f"grasp noise must be >= 0, got {grasp_noise_mm} mm, {grasp_noise_deg} deg")
@@ -38,6 +45,9 @@ class InsertionTask(base.Task):
         # Workspace frame {w}: the TCP pose with the part seated (pin tips seat_depth below the surface).
         self.target_pos = np.array([footprint[0], footprint[1], -part.seat_depth]) * MM
         self.target_rot = np.eye(3)
+        self.uncertainty = uncertainty
+        self._draws = EpisodeDraws.none()  # hidden: never observed
+        self.programmed_pos, self.programmed_rot = self.target_pos.copy(), self.target_rot.copy()
         self.grasp_offset = np.zeros(3)  # (dx mm, dy mm, dyaw deg) of the current episode, not observed
         self.steps = 0
         self.outcome = Outcome(0.0, False, False, False, "")
@@ -52,23 +62,36 @@ class InsertionTask(base.Task):
         physics.set_grasp_offset(self.grasp_offset[0] * MM, self.grasp_offset[1] * MM,
                                  np.deg2rad(self.grasp_offset[2]))
         pose = self.mdp.sample_initial_pose(rng, self.part.seat_depth)
-        position, rotation = absolute_pose(self.target_pos, self.target_rot, pose)
+        # Drawn after the thesis cell's draws, and only when some uncertainty is on: seeds unchanged.
+        self._draws = EpisodeDraws.from_rng(self.uncertainty, rng)
+        ex, ey, epsi = self._draws.target_error
+        self.programmed_pos = self.target_pos + self.target_rot @ np.array([ex, ey, 0.0]) * MM
+        self.programmed_rot = self.target_rot @ euler_to_mat(np.array([0.0, 0.0, np.deg2rad(epsi)]))
+        physics.set_wrench_noise(self.uncertainty.wrench_noise_std, self._draws.wrench_rng)
+        position, rotation = absolute_pose(self.programmed_pos, self.programmed_rot, pose)
         physics.teleport_tool(np.concatenate([position, mat_to_euler(rotation)]))
         self.steps = 0
         self.outcome = Outcome(0.0, False, False, False, "")
 
     def tool_pose(self, physics: InsertionPhysics) -> Pose:
+        """The TCP relative to the programmed target (noise-free: the robot's own pose)."""
+        return relative_pose(self.programmed_pos, self.programmed_rot, physics.tcp_position(),
+                             physics.tool_rotation())
+
+    def true_tool_pose(self, physics: InsertionPhysics) -> Pose:
+        """The TCP relative to the real board's insertion pose (simulation only)."""
         return relative_pose(self.target_pos, self.target_rot, physics.tcp_position(), physics.tool_rotation())
 
     def before_step(self, action, physics: InsertionPhysics) -> None:
         desired = self.mdp.desired_pose(self.tool_pose(physics), action)
-        position, rotation = absolute_pose(self.target_pos, self.target_rot, desired)
+        position, rotation = absolute_pose(self.programmed_pos, self.programmed_rot, desired)
         physics.set_desired_pose(np.concatenate([position, mat_to_euler(rotation)]))
 
     def after_step(self, physics: InsertionPhysics) -> None:
         self.steps += 1
         seated = physics.pins_in_holes(self.holes_m, surface_z=0.0)
-        self.outcome = self.mdp.outcome(self.tool_pose(physics), seated, self.steps)
+        self.outcome = self.mdp.outcome(self.tool_pose(physics), seated, self.steps,
+                                        true_tool=self.true_tool_pose(physics))
         if self.outcome.terminated or self.outcome.truncated:
             self.mdp.end_episode(self.outcome.success)
 
@@ -77,9 +100,10 @@ class InsertionTask(base.Task):
         pose = self.tool_pose(physics)
         twist = physics.tool_twist()
         obs = collections.OrderedDict()
-        obs["pose"] = np.concatenate([pose.position, pose.rpy]).astype(np.float32)
-        obs["twist"] = np.concatenate([self.target_rot.T @ twist[:3] / MM,
-                                       np.rad2deg(self.target_rot.T @ twist[3:])]).astype(np.float32)
+        noise = self._draws.pose_noise(self.uncertainty)  # one draw per observation, i.e. per agent step
+        obs["pose"] = (np.concatenate([pose.position, pose.rpy]) + noise).astype(np.float32)
+        rot = self.programmed_rot
+        obs["twist"] = np.concatenate([rot.T @ twist[:3] / MM, np.rad2deg(rot.T @ twist[3:])]).astype(np.float32)
         wrench = physics.wrench()
         obs["wrench"] = np.concatenate([wrench[:3], wrench[3:] / MM]).astype(np.float32)  # N, N mm
         if self.pixels:

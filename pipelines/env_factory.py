@@ -20,6 +20,7 @@ from tensordict.nn import InteractionType, set_interaction_type
 from torch import nn
 
 from peginsert.envs import make_env
+from peginsert.envs.uncertainty import UNCERTAINTY_FIELDS
 
 
 def make_transforms(transform_cfgs: Sequence[Mapping[str, Any]], extra: Sequence[nn.Module | None] = ()):
@@ -39,6 +40,17 @@ def transformed_env(env_kwargs: Mapping[str, Any], transform_cfgs: Sequence[Mapp
     from torchrl.envs import TransformedEnv
 
     return TransformedEnv(env, transform)
+
+
+# The training env's keys that describe the cell and its sensors (not the training distribution: l_xy,
+# l_psi, z_init and the curriculum are set by the test cases), so evaluation runs in the same cell.
+CELL_ENV_KEYS = ("pixels", "image_size", "grasp_noise_mm", "grasp_noise_deg", "friction", "camera_tilt_deg",
+                 "camera_distance_mm", "camera_fovy_deg", *UNCERTAINTY_FIELDS)
+
+
+def cell_env_kwargs(env_kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """The `CELL_ENV_KEYS` of a training env's `make_env` kwargs, for the evaluation envs."""
+    return {k: env_kwargs[k] for k in CELL_ENV_KEYS if k in env_kwargs}
 
 
 def env_transform_cfgs(cfg: DictConfig) -> list[dict]:

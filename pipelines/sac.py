@@ -25,7 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from peginsert.pipelines.checkpoint import load_checkpoint
 from peginsert.pipelines.collection import make_collector
-from peginsert.pipelines.env_factory import EvalPolicy, eval_transform, make_env_factory
+from peginsert.pipelines.env_factory import EvalPolicy, cell_env_kwargs, eval_transform, make_env_factory
 from peginsert.pipelines.evaluation import evaluate, plot_test_cases, write_csv, write_markdown_table
 from peginsert.pipelines.loggers import RunLoggers
 from peginsert.pipelines.offpolicy import OffPolicyLoop
@@ -60,8 +60,7 @@ def build(cfg: DictConfig, run_dir: Path):
 
 def final_evaluation(cfg: DictConfig, policy, env_kwargs: dict[str, Any], run_dir: Path) -> list[dict]:
     """The harness of scripts/evaluate.py on the trained policy (deterministic actions)."""
-    eval_env = {k: env_kwargs[k] for k in ("pixels", "image_size", "grasp_noise_mm", "grasp_noise_deg")
-                if k in env_kwargs}
+    eval_env = cell_env_kwargs(env_kwargs)
     policy.eval()
     rows = evaluate(lambda env: policy, parts=list(cfg.eval.parts or [env_kwargs["part"]]),
                     boards=list(cfg.eval.boards or [env_kwargs.get("board")]),

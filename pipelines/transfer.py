@@ -31,12 +31,11 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from peginsert.pipelines.env_factory import cell_env_kwargs
 from peginsert.pipelines.evaluation import evaluate, write_csv
 
 __all__ = ["LOADERS", "SCENARIOS", "THESIS_TABLES", "Scenario", "eval_env_kwargs", "load_run_config",
            "load_trained_policy", "run_scenario", "run_transfer", "scenario_markdown"]
-
-EVAL_ENV_KEYS = ("pixels", "image_size", "grasp_noise_mm", "grasp_noise_deg")  # as sac.final_evaluation
 
 
 @dataclass(frozen=True)
@@ -131,8 +130,7 @@ def load_trained_policy(cfg: DictConfig, checkpoint: str | Path):
 
 def eval_env_kwargs(cfg: DictConfig) -> dict[str, Any]:
     """The training env's observation settings (cameras, grasp noise) for the evaluation envs."""
-    env = OmegaConf.to_container(cfg.env, resolve=True)
-    return {k: env[k] for k in EVAL_ENV_KEYS if k in env}
+    return cell_env_kwargs(OmegaConf.to_container(cfg.env, resolve=True))
 
 
 # --- running ------------------------------------------------------------------------------------------

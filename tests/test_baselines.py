@@ -181,3 +181,39 @@ def test_bad_arguments():
         SpiralSearch(angle_step_rad=0.0)
     with pytest.raises(ValueError):
         RandomSearch(step_x_mm=-1.0)
+
+
+def _pose_servo_episode(seed, **env_kwargs):
+    from peginsert.components.baselines import PoseServo
+    from peginsert.envs import make_env
+
+    env = TransformedEnv(make_env(pixels=False, seed=seed, **env_kwargs), InitTracker())
+    policy = PoseServo(stiffness_z=1000.0)
+    td = env.reset()
+    actions = []
+    for _ in range(100):
+        td = policy(td)
+        actions.append(td["action"].clone())
+        td = env.step(td)["next"]
+        if td["done"].item():
+            break
+    return env, td, torch.stack(actions)
+
+
+def test_pose_servo_aligns_before_pressing_and_inserts_from_10mm():
+    env, td, actions = _pose_servo_episode(0, test_case=3, grasp_noise_mm=0.0, grasp_noise_deg=0.0)
+    assert td["success"].item()
+    assert actions[0, 2] == 0.0 and actions[0, :2].abs().max() == 1.0  # far off: moves at full speed, holds z
+    pressing = (actions[:, 2] < 0).nonzero()
+    assert len(pressing) > 0 and (actions[: pressing[0, 0], 2] == 0).all()
+
+
+def test_pose_servo_trusts_the_programmed_target():
+    """With a hidden placement error it presses at the programmed target: next to the real holes."""
+    env, td, _ = _pose_servo_episode(4, test_case=1, grasp_noise_mm=0.0, grasp_noise_deg=0.0,
+                                     target_error_mm=3.0)
+    error = env.base_env.task._draws.target_error
+    assert np.abs(error[:2]).max() > 1.0 and not td["success"].item()
+    true = env.base_env.task.true_tool_pose(env.base_env.physics)
+    np.testing.assert_allclose(td["pose"][:2].numpy(), 0.0, atol=0.2)
+    np.testing.assert_allclose(true.position[:2], error[:2], atol=0.3)

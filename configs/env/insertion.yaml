@@ -4,5 +4,3 @@ part: part1
 board: null  # null: the part's default board
 pixels: false  # the baselines are state-based
 image_size: 64
-grasp_noise_mm: null  # null: the env default
-grasp_noise_deg: null

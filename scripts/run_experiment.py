@@ -1,0 +1,129 @@
+"""Run one experiment start to finish and keep its small result files under `results/<name>/`.
+
+    # training: one run per seed (resumable: rerunning continues each seed from its last checkpoint)
+    python scripts/run_experiment.py sac_cpu_realistic --seeds 0 1 2 --jobs 3 -- pipeline=sac_cpu uncertainty=realistic
+    # scripted baselines: one evaluation per method
+    python scripts/run_experiment.py baselines_realistic --methods straight_down random_search spiral_search \
+        pose_servo -- uncertainty=realistic eval.trials=100
+
+Full run directories (checkpoints, logs) go to `outputs/experiments/<name>/<run>/`; `results/<name>/<run>/`
+receives only eval.csv, eval.md, eval.png, summary.json, history.csv and the resolved config.yaml, and
+`results/<name>/eval.csv` the rows of every run with a `run` column (the seed or the method). The Makefile
+targets `results-*` call this script with the commands that produced the committed results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+KEPT_FILES = ("eval.csv", "eval.md", "eval.png", "summary.json", "report.md")
+
+
+def run_commands(name: str, args: argparse.Namespace) -> list[tuple[str, list[str], Path]]:
+    """(run label, command, run directory) of every run of the experiment."""
+    out = ROOT / "outputs" / "experiments" / name
+    overrides = list(args.overrides)
+    if args.methods:
+        return [(m, [sys.executable, str(ROOT / "scripts" / "evaluate.py"), f"policy={m}", *overrides,
+                     f"hydra.run.dir={out / m}", "eval.progress=false"], out / m) for m in args.methods]
+    runs = []
+    for seed in args.seeds:
+        run_dir = out / f"seed{seed}"
+        runs.append((f"seed{seed}", [sys.executable, str(ROOT / "scripts" / "train.py"), *overrides, f"seed={seed}",
+                                     f"hydra.run.dir={run_dir}", "resume=auto", "progress=false"], run_dir))
+    return runs
+
+
+def collect(run_dir: Path, dest: Path) -> None:
+    """Copy the small files of one finished run into `dest`."""
+    dest.mkdir(parents=True, exist_ok=True)
+    for file in KEPT_FILES:
+        if (run_dir / file).exists():
+            shutil.copy2(run_dir / file, dest / file)
+    config = run_dir / ".hydra" / "config.yaml"
+    if config.exists():
+        shutil.copy2(config, dest / "config.yaml")
+    history = run_dir / "history.json"
+    if history.exists():
+        rows = json.loads(history.read_text())
+        keys = sorted({k for row in rows for k in row}, key=lambda k: (k != "env_steps", k))
+        with (dest / "history.csv").open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=keys)
+            writer.writeheader()
+            writer.writerows(rows)
+
+
+def merge_eval(results: Path, labels: list[str]) -> Path:
+    """`results/<name>/eval.csv`: every run's rows with a leading `run` column."""
+    merged, header = [], None
+    for label in labels:
+        path = results / label / "eval.csv"
+        with path.open(newline="") as f:
+            reader = csv.DictReader(f)
+            header = ["run", *reader.fieldnames]
+            merged.extend({"run": label, **row} for row in reader)
+    target = results / "eval.csv"
+    with target.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=header)
+        writer.writeheader()
+        writer.writerows(merged)
+    return target
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("name", help="experiment name: results/<name>/")
+    kind = parser.add_mutually_exclusive_group(required=True)
+    kind.add_argument("--seeds", type=int, nargs="+", help="train one run per seed (scripts/train.py)")
+    kind.add_argument("--methods", nargs="+", help="evaluate one scripted policy per name (scripts/evaluate.py)")
+    parser.add_argument("--jobs", type=int, default=1, help="runs at the same time (default 1)")
+    argv = sys.argv[1:]
+    split = argv.index("--") if "--" in argv else len(argv)
+    args = parser.parse_args(argv[:split])
+    args.overrides = argv[split + 1:]  # hydra overrides shared by every run
+    if args.jobs < 1:
+        parser.error(f"--jobs must be >= 1, got {args.jobs}")
+    runs = run_commands(args.name, args)
+    results = ROOT / "results" / args.name
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    pending, active, failed = list(runs), [], []
+    start = time.time()
+    while pending or active:
+        while pending and len(active) < args.jobs:
+            label, cmd, run_dir = pending.pop(0)
+            run_dir.mkdir(parents=True, exist_ok=True)
+            log = (run_dir / "experiment.log").open("a")
+            print(f"[{args.name}] start {label}: {' '.join(cmd)}", flush=True)
+            active.append((label, run_dir, subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log,
+                                                             stderr=subprocess.STDOUT), log))
+        time.sleep(5)
+        for item in list(active):
+            label, run_dir, proc, log = item
+            if proc.poll() is None:
+                continue
+            active.remove(item)
+            log.close()
+            minutes = (time.time() - start) / 60
+            if proc.returncode != 0:
+                failed.append(label)
+                print(f"[{args.name}] {label} FAILED (exit {proc.returncode}) after {minutes:.1f} min; "
+                      f"see {run_dir / 'experiment.log'}", flush=True)
+                continue
+            collect(run_dir, results / label)
+            print(f"[{args.name}] {label} done after {minutes:.1f} min -> {results / label}", flush=True)
+    if failed:
+        sys.exit(f"[{args.name}] runs failed: {failed}; rerun the same command to resume them")
+    print(f"[{args.name}] wrote {merge_eval(results, [label for label, _, _ in runs])}")
+
+
+if __name__ == "__main__":
+    main()
