@@ -60,3 +60,8 @@ results-camera-resolution: setup
 	$(PY) scripts/camera_resolution.py --out results/camera_resolution
 readme: setup
 	$(PY) scripts/readme_tables.py
+# Fig. 3.12 / 3.14 / 3.15 for the first seed of each trained experiment (thesis: TC7 disturbance, z_init 40 mm).
+results-ch3-figures: setup
+	for exp in sac_cpu_thesis sac_cpu_realistic; do \
+		$(PY) scripts/ch3_figures.py --out results/$$exp/figures --run outputs/experiments/$$exp/seed0 \
+			--episodes 100 --test-case 7 --z-init-mm 40 --no-progress || exit 1; done
