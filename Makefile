@@ -26,10 +26,10 @@ SEED ?= 0
 train: setup
 	$(PY) scripts/train.py pipeline=$(PIPELINE) env.part=part1 seed=$(SEED)
 
-# The three scripted baselines on part1/pcb1 (7 test cases, 100 trials each) and their comparison.
+# The four scripted baselines on part1/pcb1 (7 test cases, 100 trials each) and their comparison.
 BASELINES_DIR ?= outputs/baselines/part1_pcb1
 baselines: setup
-	$(PY) scripts/evaluate.py -m policy=straight_down,random_search,spiral_search env.part=part1 \
+	$(PY) scripts/evaluate.py -m policy=straight_down,random_search,spiral_search,pose_servo env.part=part1 \
 		env.board=pcb1 eval.trials=100 hydra.sweep.dir=$(BASELINES_DIR)
 	$(PY) scripts/report_baselines.py $(BASELINES_DIR)
 

@@ -7,6 +7,9 @@ on states recorded from the env's own rollouts), substeps_per_step, state_steps_
 pixels64_steps_per_s, pixels128_steps_per_s and overhead_ratio = env step time /
 (substeps_per_step x raw substep time). Targets on a 2-core CPU: >= 200 state steps/s, >= 20 steps/s
 with two 64x64 cameras, overhead ratio <= 2.
+
+`--uncertainty realistic` (or hard) builds every env with that preset of configs/uncertainty/ (hidden
+placement error, pose and F/T noise, its camera mount): the targets must hold with noise on.
 """
 
 from __future__ import annotations
@@ -15,8 +18,10 @@ import argparse
 import json
 import os
 import time
+from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -31,9 +36,21 @@ def _actions(n: int, seed: int) -> torch.Tensor:
     return a
 
 
-def time_env_steps(steps: int, pixels: bool, image_size: int = 64, seed: int = 0, record: bool = False):
+PRESETS = Path(__file__).resolve().parents[1] / "configs" / "uncertainty"
+
+
+def preset_kwargs(name: str) -> dict:
+    """make_env keyword arguments of an uncertainty preset (configs/uncertainty/<name>.yaml)."""
+    path = PRESETS / f"{name}.yaml"
+    if not path.exists():
+        raise SystemExit(f"unknown uncertainty preset {name!r}; allowed: {sorted(p.stem for p in PRESETS.glob('*.yaml'))}")
+    return OmegaConf.to_container(OmegaConf.load(path))
+
+
+def time_env_steps(steps: int, pixels: bool, image_size: int = 64, seed: int = 0, record: bool = False,
+                   env_kwargs: dict | None = None):
     """Seconds per env.step (resets excluded) and, if `record`, the physics states visited."""
-    env = make_env(part="part1", test_case=2, pixels=pixels, image_size=image_size, seed=seed)
+    env = make_env(part="part1", test_case=2, pixels=pixels, image_size=image_size, seed=seed, **(env_kwargs or {}))
     physics = env.physics
     actions = _actions(steps, seed)
     states = []
@@ -73,17 +90,20 @@ def main() -> None:
     parser.add_argument("--state-steps", type=int, default=2000)
     parser.add_argument("--pixel-steps", type=int, default=300)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the env is single-threaded)")
+    parser.add_argument("--uncertainty", default=None, help="an uncertainty preset: thesis, realistic, hard")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    kw = preset_kwargs(args.uncertainty) if args.uncertainty else {}
 
-    time_env_steps(50, pixels=False)  # warm-up: imports, model compilation
-    state_s, env, states = time_env_steps(args.state_steps, pixels=False, record=True)
+    time_env_steps(50, pixels=False, env_kwargs=kw)  # warm-up: imports, model compilation
+    state_s, env, states = time_env_steps(args.state_steps, pixels=False, record=True, env_kwargs=kw)
     physics = env.physics
     substeps = int(round(0.1 / physics.timestep())) * physics.substeps
     raw_us = time_raw_substeps(env, states, substeps)
-    pix64_s, _, _ = time_env_steps(args.pixel_steps, pixels=True, image_size=64)
-    pix128_s, _, _ = time_env_steps(args.pixel_steps, pixels=True, image_size=128)
+    pix64_s, _, _ = time_env_steps(args.pixel_steps, pixels=True, image_size=64, env_kwargs=kw)
+    pix128_s, _, _ = time_env_steps(args.pixel_steps, pixels=True, image_size=128, env_kwargs=kw)
     result = {
+        "uncertainty": args.uncertainty or "default",
         "raw_substep_us": round(raw_us, 3),
         "substeps_per_step": substeps,
         "state_steps_per_s": round(1.0 / state_s, 1),
