@@ -65,3 +65,6 @@ results-ch3-figures: setup
 	for exp in sac_cpu_thesis sac_cpu_realistic; do \
 		$(PY) scripts/ch3_figures.py --out results/$$exp/figures --run outputs/experiments/$$exp/seed0 \
 			--episodes 100 --test-case 7 --z-init-mm 40 --no-progress || exit 1; done
+# The chapter-3 report (tables, acceptance checks, Fig. 3.10 / 3.13 plots) from whatever results/ holds.
+results-chapter3: setup
+	$(PY) scripts/ch3_report.py --results results --out results/chapter3

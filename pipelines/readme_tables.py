@@ -36,7 +36,7 @@ from typing import Any
 from peginsert.pipelines.evaluation import display_name, load_rows
 
 __all__ = ["Block", "EXPERIMENTS", "check", "experiment_block", "experiment_rows", "find_blocks", "render",
-           "results_table", "update"]
+           "format_cell", "results_table", "update"]
 
 #: The experiments the project reports (any other folder name works too).
 EXPERIMENTS = ("baselines_thesis", "baselines_realistic", "sac_state_thesis", "sac_cpu_thesis",
@@ -136,7 +136,7 @@ def experiment_rows(experiment_dir: str | Path) -> list[tuple[str, dict[str, Any
     return out
 
 
-def _cell(values: Sequence[float], scale: float, fmt: str, replicates: int) -> str:
+def format_cell(values: Sequence[float], scale: float, fmt: str, replicates: int) -> str:
     finite = [scale * v for v in values if not math.isnan(v)]
     if not finite:
         return "-"
@@ -174,7 +174,7 @@ def results_table(rows: Sequence[tuple[str, Mapping[str, Any]]], source: str | N
                 values = []
                 for tc in cases:
                     by_rep = m["cells"].get(tc, {})
-                    values.append(_cell([float(r[metric]) for r in by_rep.values()], scale, fmt, len(by_rep)))
+                    values.append(format_cell([float(r[metric]) for r in by_rep.values()], scale, fmt, len(by_rep)))
                 out.append(f"| {METHOD_LABELS.get(method, display_name(method))} | {n} | " + " | ".join(values) + " |")
             out.append("")
     return "\n".join(out).rstrip("\n")
