@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from peginsert.pipelines.evaluation import display_name
-from peginsert.pipelines.readme_tables import METHOD_LABELS, format_cell, experiment_rows, results_table
+from peginsert.pipelines.readme_tables import METHOD_LABELS, experiment_rows, format_cell, results_table
 from peginsert.pipelines.report import SUCCESS_KEY, first_reaching
 
 __all__ = ["AGENTS", "CHECKS", "LARGE_DISTURBANCE_CASES", "PRESETS", "THRESHOLD", "Check", "PresetData",
