@@ -11,12 +11,24 @@ Reproducibility: trial i of a case uses seed `trial_seed(seed, part, board, test
 that does not depend on Python's salted `hash`), set on the env (reset procedure: grasp offset,
 initial-pose disturbance) and on the policy (`policy.reset(seed=...)`) before the trial, so a trial's
 outcome does not depend on the trials before it and re-running gives identical rows.
+
+Parallel evaluation (`workers > 1`) rests on that: this process and `workers - 1` spawned ones (spawn:
+MuJoCo's EGL contexts do not survive a fork) each build the env of a case once and run the trials they
+are handed with the same `run_trial`, each on its own copy of the policy and with this process' torch
+thread count; the outcomes are ordered by trial index, so the rows are bit-for-bit those of the serial
+harness. The policy factory then has to be picklable: `ConstantPolicyFactory(policy)` for a trained
+policy, `InstantiatePolicyFactory(cfg)` for a hydra config.
+
+`record_video_dir` writes trial 0 of every case as a video (both wrist cameras and a side view,
+`peginsert.pipelines.video`), named `<part>_<board>_tc<N>.<mp4|gif>`.
 """
 
 from __future__ import annotations
 
 import csv
 import math
+import numbers
+import pickle
 import zlib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
@@ -31,9 +43,9 @@ CONTROL_PERIOD_S = 0.1  # the agent acts at 10 Hz
 _INT_COLUMNS = ("test_case", "trials", "successes", "seed")
 _FLOAT_COLUMNS = ("l_xy_mm", "l_psi_deg", "success_rate", "mean_time_s", "std_time_s")
 
-__all__ = ["COLUMNS", "CONTROL_PERIOD_S", "baseline_kwargs_from_env", "display_name", "evaluate", "load_rows",
-           "markdown_table", "plot_test_cases", "run_trial",
-           "trial_seed", "write_csv", "write_markdown_table"]
+__all__ = ["COLUMNS", "CONTROL_PERIOD_S", "ConstantPolicyFactory", "InstantiatePolicyFactory",
+           "baseline_kwargs_from_env", "display_name", "evaluate", "load_rows", "markdown_table", "plot_test_cases",
+           "run_trial", "trial_seed", "video_name", "write_csv", "write_markdown_table"]
 
 
 def trial_seed(seed: int, part: str, board: str, test_case: int, trial: int) -> int:
@@ -59,15 +71,20 @@ def baseline_kwargs_from_env(env) -> dict[str, Any]:
             "stiffness_z": float(settings.gains.stiffness[2])}
 
 
-def run_trial(env, policy, seed: int, max_steps: int) -> tuple[bool, int]:
-    """One episode from a reset seeded with `seed`; returns (success, steps taken)."""
+def run_trial(env, policy, seed: int, max_steps: int, video=None) -> tuple[bool, int]:
+    """One episode from a reset seeded with `seed`; returns (success, steps taken). `video` (an
+    `EpisodeVideo`) gets a frame after the reset and after every step."""
     env.set_seed(seed, static_seed=True)
     if hasattr(policy, "reset"):
         policy.reset(seed=seed)
     td = env.reset()
+    if video is not None:
+        video.add_frame()
     for step in range(1, max_steps + 1):
         td = policy(td)
         td = env.step(td)
+        if video is not None:
+            video.add_frame()
         nxt = td.get("next")
         if bool(nxt.get("success").any()):
             return True, step
@@ -89,50 +106,125 @@ def _row(method, part, board, test_case, l_xy, l_psi, trials, times, seed) -> di
     }
 
 
+class ConstantPolicyFactory:
+    """`policy_factory` that returns the same `policy` for every env: the picklable form of
+    `lambda env: policy`, so that `evaluate(workers > 1)` can hand each worker a copy."""
+
+    def __init__(self, policy):
+        self.policy = policy
+
+    def __call__(self, env):
+        return self.policy
+
+
+class InstantiatePolicyFactory:
+    """`policy_factory` from a hydra policy config (`_target_`, optionally `_partial_`): a fresh policy per
+    env, given the env's action limits and z stiffness (`baseline_kwargs_from_env`) unless the config sets
+    them. Picklable (the config is kept as a plain container)."""
+
+    def __init__(self, policy_cfg: Mapping[str, Any]):
+        from omegaconf import DictConfig, OmegaConf
+
+        if isinstance(policy_cfg, DictConfig):
+            policy_cfg = OmegaConf.to_container(policy_cfg, resolve=True)
+        if "_target_" not in policy_cfg:
+            raise ValueError(f"policy_cfg needs a _target_, got keys {sorted(policy_cfg)}")
+        self.policy_cfg = dict(policy_cfg)
+
+    def __call__(self, env):
+        from hydra.utils import instantiate
+
+        extra = {k: v for k, v in baseline_kwargs_from_env(env).items() if k not in self.policy_cfg}
+        policy = instantiate(self.policy_cfg, **extra)
+        return policy() if callable(policy) and not hasattr(policy, "forward") else policy
+
+
+def video_name(part: str, board: str, test_case: int) -> str:
+    """File stem of a case's video: `<part>_<board>_tc<N>`."""
+    return f"{part}_{board}_tc{int(test_case)}"
+
+
+def _case_env(policy_factory, part, board, test_case: int, seed: int, env_kwargs: Mapping[str, Any], video):
+    """(env, policy, settings, EpisodeVideo or None) of one (part, board, test case); `video` is
+    (directory, format) or None. The recorder is built before the env first renders."""
+    from torchrl.envs import InitTracker, TransformedEnv
+
+    from peginsert.envs import make_env
+
+    base = make_env(part=part, board=board, test_case=test_case, seed=seed, **env_kwargs)
+    settings = base.settings
+    recorder = None
+    if video is not None:
+        from peginsert.pipelines.video import EpisodeVideo
+
+        recorder = EpisodeVideo(base, video[0], video_name(settings.part.name, settings.board.name, test_case),
+                                video_format=video[1])
+    env = TransformedEnv(base, InitTracker())
+    return env, policy_factory(env), settings, recorder
+
+
 def evaluate(policy_factory: Callable[[Any], Any], parts: Sequence[str], boards: Sequence[str | None],
              test_cases: Sequence[int], trials: int, seed: int, env_kwargs: Mapping[str, Any] | None = None,
-             method_name: str = "policy", progress: bool = True) -> list[dict[str, Any]]:
+             method_name: str = "policy", progress: bool = True, workers: int = 1,
+             record_video_dir: str | Path | None = None, video_format: str = "auto") -> list[dict[str, Any]]:
     """Success rate and time to success of a policy over the test cases.
 
     Args:
         policy_factory: `policy_factory(env) -> policy` (a TorchRL policy: td -> td with "action"), called
             once per (part, board, test case) env. The env is wrapped in an `InitTracker`, so policies that
             keep episode state see `is_init`; `policy.reset(seed=...)` is also called before each trial.
+            With `workers > 1` it must be picklable (`ConstantPolicyFactory`, `InstantiatePolicyFactory`).
         parts, boards: catalogue names; a board of None means the part's default board.
         test_cases: Table 3.2 ids (1..7). trials: episodes per case. seed: base seed (see module doc).
         env_kwargs: further `make_env` keyword arguments (pixels, grasp noise, overrides); `part`,
             `board`, `test_case` and `seed` are set here.
         method_name: the `method` column. progress: show a tqdm bar with the running success rate.
+        workers: processes running trials: this one and `workers - 1` spawned ones. Same rows for any
+            value, provided the policy's randomness comes from `policy.reset(seed=...)` (deterministic
+            policies, the baselines). The spawned workers use this process' torch thread count (results
+            of a network can depend on it): set it to 1 (`torch.set_num_threads(1)`, the pipelines'
+            `threads: 1`) so that N workers use N cores.
+        record_video_dir: if set, trial 0 of every case is written there as `<part>_<board>_tc<N>.<ext>`
+            (wrist cameras + side view; recording does not change the rows).
+        video_format: "auto" (MP4 with PyAV installed, else GIF) | "mp4" | "gif".
 
     Returns: one dict per (part, board, test case) with the keys `COLUMNS`.
     """
-    from torchrl.envs import InitTracker, TransformedEnv
     from tqdm.auto import tqdm
-
-    from peginsert.envs import make_env
 
     if trials < 1:
         raise ValueError(f"trials must be >= 1, got {trials}")
+    if isinstance(workers, bool) or not isinstance(workers, numbers.Integral) or workers < 1:
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
     env_kwargs = dict(env_kwargs or {})
     clash = sorted({"part", "board", "test_case", "seed"} & set(env_kwargs))
     if clash:
         raise ValueError(f"env_kwargs must not set {clash}: evaluate sets them")
     env_kwargs.setdefault("pixels", False)
+    video = None
+    if record_video_dir is not None:
+        from peginsert.pipelines.video import resolve_video_format
+
+        video = (Path(record_video_dir), resolve_video_format(video_format))
     cases = [(p, b, int(tc)) for p in parts for b in boards for tc in test_cases]
+    if workers > 1:
+        factory_bytes = _pickled(policy_factory, workers)  # fails early, even where one trial needs no worker
+        if len(cases) * trials > 1:
+            return _evaluate_parallel(policy_factory, factory_bytes, cases, trials, seed, env_kwargs, method_name,
+                                      progress, int(workers), video)
     rows = []
     bar = tqdm(total=len(cases) * trials, desc=method_name, disable=not progress, dynamic_ncols=True)
     try:
         for part, board, tc in cases:
-            base = make_env(part=part, board=board, test_case=tc, seed=seed, **env_kwargs)
-            settings = base.settings
+            env, policy, settings, recorder = _case_env(policy_factory, part, board, tc, seed, env_kwargs, video)
             board_name, part_name = settings.board.name, settings.part.name
-            env = TransformedEnv(base, InitTracker())
-            policy = policy_factory(env)
             times = []
             with torch.no_grad():
                 for i in range(trials):
                     ok, steps = run_trial(env, policy, trial_seed(seed, part_name, board_name, tc, i),
-                                          settings.mdp.max_steps)
+                                          settings.mdp.max_steps, video=recorder if i == 0 else None)
+                    if i == 0 and recorder is not None:
+                        recorder.close()
                     if ok:
                         times.append(steps * CONTROL_PERIOD_S)
                     bar.update(1)
@@ -143,6 +235,132 @@ def evaluate(policy_factory: Callable[[Any], Any], parts: Sequence[str], boards:
                              trials, times, seed))
     finally:
         bar.close()
+    return rows
+
+
+# --- parallel workers ---------------------------------------------------------------------------------
+class _TrialRunner:
+    """Runs single trials of any case in one process, keeping the env and policy of the last case (a
+    process is handed the trials in (case, trial) order, so it builds each case's env at most once)."""
+
+    def __init__(self, policy_factory, seed: int, env_kwargs: Mapping[str, Any], video):
+        self.policy_factory, self.seed, self.env_kwargs, self.video = policy_factory, seed, env_kwargs, video
+        self.case_index, self.env = None, None
+
+    def __call__(self, case_index: int, case: tuple[str, str | None, int], trial: int):
+        """(case index, trial, success, steps, (part, board, l_xy_mm, l_psi_deg))."""
+        if self.case_index != case_index:
+            self.close()
+            self.env, self.policy, self.settings, self.recorder = _case_env(self.policy_factory, *case, self.seed,
+                                                                            self.env_kwargs, self.video)
+            self.case_index = case_index
+        settings, recorder = self.settings, self.recorder
+        part_name, board_name, tc = settings.part.name, settings.board.name, case[2]
+        with torch.no_grad():
+            ok, steps = run_trial(self.env, self.policy, trial_seed(self.seed, part_name, board_name, tc, trial),
+                                  settings.mdp.max_steps, video=recorder if trial == 0 else None)
+        if trial == 0 and recorder is not None:
+            recorder.close()
+        return case_index, trial, ok, steps, (part_name, board_name, settings.mdp.l_xy_mm, settings.mdp.l_psi_deg)
+
+    def close(self) -> None:
+        if self.env is not None:
+            self.env.close()
+        self.case_index, self.env = None, None
+
+
+_WORKER: dict[str, Any] = {}  # a spawned worker's `_TrialRunner`, or the error that prevented it
+
+
+def _init_worker(factory_bytes: bytes, seed: int, env_kwargs: dict[str, Any], video, threads: int) -> None:
+    # The parent's torch thread count: a network's float reductions can depend on it (the thesis CNN's
+    # actions differ in the last bit between 1 and 2 threads), and the rows must not. An unpicklable
+    # factory must not kill the process here (the pool would only report it broken): keep the error.
+    torch.set_num_threads(threads)
+    _WORKER.clear()
+    try:
+        _WORKER["runner"] = _TrialRunner(pickle.loads(factory_bytes), seed, env_kwargs, video)
+    except Exception as err:  # re-raised in the parent by `_run_task`
+        _WORKER["error"] = err
+
+
+def _run_task(case_index: int, case: tuple[str, str | None, int], trial: int):
+    if "error" in _WORKER:
+        raise RuntimeError(f"the evaluation worker could not unpickle policy_factory: {_WORKER['error']!r}") \
+            from _WORKER["error"]
+    return _WORKER["runner"](case_index, case, trial)
+
+
+def _pickled(policy_factory, workers: int) -> bytes:
+    # Plain pickle: each worker gets its own copy of the policy (no shared-memory tensors).
+    try:
+        return pickle.dumps(policy_factory)
+    except (pickle.PicklingError, AttributeError, TypeError) as err:
+        raise TypeError(f"workers={workers} needs a picklable policy_factory, got {policy_factory!r} ({err}); "
+                        f"use ConstantPolicyFactory(policy) instead of `lambda env: policy`, "
+                        f"InstantiatePolicyFactory(cfg) for a hydra config, or a module-level function") from err
+
+
+def _evaluate_parallel(policy_factory, factory_bytes: bytes, cases, trials: int, seed: int,
+                       env_kwargs: dict[str, Any], method_name: str, progress: bool, workers: int,
+                       video) -> list[dict[str, Any]]:
+    """`evaluate` in this process plus `workers - 1` spawned ones. Trials are handed out one at a time
+    in (case, trial) order, which balances the load; this process runs trials while the others start
+    (a spawned worker needs a few seconds to import torch and build its first env)."""
+    from collections import deque
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    import torch.multiprocessing as mp
+    from tqdm.auto import tqdm
+
+    from peginsert.envs.factory import use_headless_rendering
+
+    use_headless_rendering()  # the workers inherit the GL backend before they import dm_control
+    tasks = deque((c, case, i) for c, case in enumerate(cases) for i in range(trials))
+    spawned = min(workers, len(tasks)) - 1
+    outcomes: list[dict[int, tuple[bool, int]]] = [{} for _ in cases]
+    meta: list[tuple | None] = [None] * len(cases)
+    bar = tqdm(total=len(tasks), desc=method_name, disable=not progress, dynamic_ncols=True)
+
+    def record(result) -> None:
+        c, i, ok, steps, info = result
+        outcomes[c][i] = (ok, steps)
+        meta[c] = info
+        done, successes = len(outcomes[c]), sum(o for o, _ in outcomes[c].values())
+        bar.update(1)
+        bar.set_postfix_str(f"{info[0]}/{info[1]} TC{cases[c][2]} success {successes}/{done} "
+                            f"({100.0 * successes / done:.0f}%)")
+
+    local = _TrialRunner(policy_factory, seed, env_kwargs, video)
+    try:
+        with ProcessPoolExecutor(spawned, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                 initargs=(factory_bytes, seed, env_kwargs, video, torch.get_num_threads())) as pool:
+            in_flight: set = set()
+            try:
+                while tasks or in_flight:
+                    while tasks and len(in_flight) < 2 * spawned:  # each worker: one running, one queued
+                        in_flight.add(pool.submit(_run_task, *tasks.popleft()))
+                    if tasks:
+                        record(local(*tasks.popleft()))
+                        finished = {f for f in in_flight if f.done()}
+                    else:
+                        finished = wait(in_flight, return_when=FIRST_COMPLETED).done
+                    for future in finished:
+                        in_flight.discard(future)
+                        record(future.result())
+            except BaseException:
+                for future in in_flight:
+                    future.cancel()
+                raise
+    finally:
+        local.close()
+        bar.close()
+    rows = []
+    for c, (_, _, tc) in enumerate(cases):
+        # Times in trial order, as the serial loop appends them (the mean and std are order-sensitive).
+        times = [steps * CONTROL_PERIOD_S for ok, steps in (outcomes[c][i] for i in range(trials)) if ok]
+        part_name, board_name, l_xy, l_psi = meta[c]
+        rows.append(_row(method_name, part_name, board_name, tc, l_xy, l_psi, trials, times, seed))
     return rows
 
 

@@ -26,7 +26,13 @@ from omegaconf import DictConfig, OmegaConf
 from peginsert.pipelines.checkpoint import load_checkpoint
 from peginsert.pipelines.collection import make_collector
 from peginsert.pipelines.env_factory import EvalPolicy, cell_env_kwargs, eval_transform, make_env_factory
-from peginsert.pipelines.evaluation import evaluate, plot_test_cases, write_csv, write_markdown_table
+from peginsert.pipelines.evaluation import (
+    ConstantPolicyFactory,
+    evaluate,
+    plot_test_cases,
+    write_csv,
+    write_markdown_table,
+)
 from peginsert.pipelines.loggers import RunLoggers
 from peginsert.pipelines.offpolicy import OffPolicyLoop
 from peginsert.pipelines.report import write_run_report
@@ -59,13 +65,16 @@ def build(cfg: DictConfig, run_dir: Path):
 
 
 def final_evaluation(cfg: DictConfig, policy, env_kwargs: dict[str, Any], run_dir: Path) -> list[dict]:
-    """The harness of scripts/evaluate.py on the trained policy (deterministic actions)."""
+    """The harness of scripts/evaluate.py on the trained policy (deterministic actions), with
+    `eval.workers` processes; `eval.record_video` writes trial 0 of each case to `videos/`."""
     eval_env = cell_env_kwargs(env_kwargs)
     policy.eval()
-    rows = evaluate(lambda env: policy, parts=list(cfg.eval.parts or [env_kwargs["part"]]),
+    rows = evaluate(ConstantPolicyFactory(policy), parts=list(cfg.eval.parts or [env_kwargs["part"]]),
                     boards=list(cfg.eval.boards or [env_kwargs.get("board")]),
                     test_cases=list(cfg.eval.test_cases), trials=int(cfg.eval.trials), seed=int(cfg.eval.seed),
-                    env_kwargs=eval_env, method_name=str(cfg.pipeline.name), progress=bool(cfg.progress))
+                    env_kwargs=eval_env, method_name=str(cfg.pipeline.name), progress=bool(cfg.progress),
+                    workers=int(cfg.eval.get("workers", 1)),
+                    record_video_dir=run_dir / "videos" if cfg.eval.get("record_video", False) else None)
     write_csv(rows, run_dir / "eval.csv")
     write_markdown_table(rows, run_dir / "eval.md")
     plot_test_cases(rows, run_dir / "eval.png")

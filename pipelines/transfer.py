@@ -32,7 +32,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from peginsert.pipelines.env_factory import cell_env_kwargs
-from peginsert.pipelines.evaluation import evaluate, write_csv
+from peginsert.pipelines.evaluation import ConstantPolicyFactory, evaluate, write_csv
 
 __all__ = ["LOADERS", "SCENARIOS", "THESIS_TABLES", "Scenario", "eval_env_kwargs", "load_run_config",
            "load_trained_policy", "run_scenario", "run_transfer", "scenario_markdown"]
@@ -136,16 +136,16 @@ def eval_env_kwargs(cfg: DictConfig) -> dict[str, Any]:
 # --- running ------------------------------------------------------------------------------------------
 def run_scenario(policy, cfg: DictConfig, scenario: Scenario | str, *, trials: int = 100,
                  test_cases: Sequence[int] = (1,), seed: int = 0, method: str | None = None,
-                 parts: Sequence[str] | None = None, progress: bool = True) -> list[dict]:
-    """Evaluation rows of one scenario (`parts` restricts the scenario's parts)."""
+                 parts: Sequence[str] | None = None, progress: bool = True, workers: int = 1) -> list[dict]:
+    """Evaluation rows of one scenario (`parts` restricts the scenario's parts; `workers`: processes)."""
     scenario = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
     chosen = [p for p in scenario.parts if parts is None or p in parts]
     if not chosen:
         raise ValueError(f"none of the parts {list(parts or [])} belongs to scenario {scenario.name} "
                          f"({list(scenario.parts)})")
-    return evaluate(lambda env: policy, parts=chosen, boards=list(scenario.boards), test_cases=list(test_cases),
-                    trials=int(trials), seed=int(seed), env_kwargs=eval_env_kwargs(cfg),
-                    method_name=method or str(cfg.pipeline.name), progress=progress)
+    return evaluate(ConstantPolicyFactory(policy), parts=chosen, boards=list(scenario.boards),
+                    test_cases=list(test_cases), trials=int(trials), seed=int(seed), env_kwargs=eval_env_kwargs(cfg),
+                    method_name=method or str(cfg.pipeline.name), progress=progress, workers=workers)
 
 
 def _cell(value: float, metric: str) -> str:
@@ -191,10 +191,11 @@ def scenario_markdown(scenario: Scenario | str, rows: Sequence[Mapping[str, Any]
 def run_transfer(run: str | Path, *, scenarios: Sequence[str] = tuple(SCENARIOS), trials: int = 100,
                  test_cases: Sequence[int] = (1,), seed: int = 0, out_dir: str | Path | None = None,
                  parts: Sequence[str] | None = None, method: str | None = None,
-                 progress: bool = True) -> dict[str, list[dict]]:
+                 progress: bool = True, workers: int = 1) -> dict[str, list[dict]]:
     """Load a run, evaluate it zero-shot on `scenarios`, write `<out>/<scenario>/eval.csv` and
     `<out>/transfer.md` (default out: `<run>/transfer`); returns {scenario: rows}.
-    `parts` restricts every scenario to those parts (scenarios without any of them are skipped)."""
+    `parts` restricts every scenario to those parts (scenarios without any of them are skipped);
+    `workers` evaluation processes (same rows for any value)."""
     cfg, checkpoint = load_run_config(run)
     run_dir = checkpoint.parent.parent if checkpoint.parent.name == "checkpoints" else checkpoint.parent
     out_dir = Path(out_dir) if out_dir is not None else run_dir / "transfer"
@@ -214,7 +215,7 @@ def run_transfer(run: str | Path, *, scenarios: Sequence[str] = tuple(SCENARIOS)
         if parts is not None and not any(p in parts for p in scenario.parts):
             continue
         rows = run_scenario(policy, cfg, scenario, trials=trials, test_cases=test_cases, seed=seed,
-                            method=method, parts=parts, progress=progress)
+                            method=method, parts=parts, progress=progress, workers=workers)
         write_csv(rows, out_dir / name / "eval.csv")
         results[name] = rows
         sections += [scenario_markdown(scenario, rows), ""]

@@ -3,6 +3,7 @@
     python scripts/transfer_eval.py RUN_DIR                                  # all scenarios, 100 trials
     python scripts/transfer_eval.py RUN_DIR --scenarios transferability --trials 100 --out DIR
     python scripts/transfer_eval.py RUN_DIR --scenarios robustness cross_domain --test-cases 1 2
+    python scripts/transfer_eval.py RUN_DIR --workers 2                       # 2 processes, same rows
 
 RUN_DIR holds checkpoints/last.pt and .hydra/config.yaml (or pass the checkpoint file). Writes
 <out>/<scenario>/eval.csv (evaluation schema) and <out>/transfer.md (with the thesis' Table 4.1-4.3
@@ -29,11 +30,12 @@ def main(argv=None) -> dict:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--method", default=None, help="method name in the tables (default: the pipeline name)")
     p.add_argument("--out", default=None)
+    p.add_argument("--workers", type=int, default=1, help="evaluation processes (same rows for any number)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     results = run_transfer(args.run, scenarios=args.scenarios, trials=args.trials, test_cases=args.test_cases,
                            seed=args.seed, out_dir=args.out, parts=args.parts, method=args.method,
-                           progress=not args.no_progress)
+                           progress=not args.no_progress, workers=args.workers)
     for name, rows in results.items():
         print(name, {f"{r['part']}/{r['board']}/TC{r['test_case']}": round(r["success_rate"], 3) for r in rows})
     return results

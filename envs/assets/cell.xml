@@ -61,6 +61,9 @@
       <inertial pos="0 0 0.09" mass="1.2" diaginertia="0.002 0.002 0.001"/>
       <geom name="flange" class="visual" type="cylinder" pos="0 0 0.105" size="0.03 0.005" rgba="0.6 0.6 0.62 1"/>
       <geom name="ft_sensor" class="visual" type="cylinder" pos="0 0 0.092" size="0.025 0.008" rgba="0.15 0.15 0.15 1"/>
+      <!-- Side view for evaluation videos only (no observation reads it): moves with the tool, keeps a
+           world-fixed orientation, looks at the TCP from -y, 24 deg above the board plane. -->
+      <camera name="side" mode="track" pos="0 -0.055 0.025" xyaxes="1 0 0 0 0.414 0.910" fovy="30"/>
       <body name="gripper" gravcomp="1">
         <site name="ft" pos="0 0 0.084" size="0.002" group="4"/>
         <inertial pos="0 0 0.065" mass="0.4" diaginertia="0.0004 0.0004 0.0003"/>
