@@ -6,4 +6,4 @@ parts: null  # null: [env.part]
 boards: null  # null: [env.board]
 progress: true
 workers: 1  # evaluation processes (same rows for any number); 2 uses both cores of a 2-core machine
-record_video: false  # true: trial 0 of each case as videos/<part>_<board>_tc<N>.mp4|gif (wrist cameras + side view)
+record_video: true   # trial 0 of every test case as a video (both wrist cameras + side view) in <run dir>/videos
