@@ -68,3 +68,9 @@ results-ch3-figures: setup
 # The chapter-3 report (tables, acceptance checks, Fig. 3.10 / 3.13 plots) from whatever results/ holds.
 results-chapter3: setup
 	$(PY) scripts/ch3_report.py --results results --out results/chapter3
+# Benchmarks whose figures the README quotes (ratios are measured within one run).
+results-bench: setup
+	mkdir -p results/benchmarks
+	$(PY) scripts/bench_env.py --json --uncertainty thesis | tail -1 > results/benchmarks/bench_env_thesis.json
+	$(PY) scripts/bench_env.py --json --uncertainty realistic | tail -1 > results/benchmarks/bench_env_realistic.json
+	$(PY) scripts/bench_eval.py --json | tail -1 > results/benchmarks/bench_eval.json
