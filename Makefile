@@ -61,10 +61,13 @@ results-camera-resolution: setup
 readme: setup
 	$(PY) scripts/readme_tables.py
 # Fig. 3.12 / 3.14 / 3.15 for the first seed of each trained experiment (thesis: TC7 disturbance, z_init 40 mm).
+# EXPERIMENTS_FIG: the trained experiments whose seed0 run (outputs/experiments/<exp>/seed0) is drawn.
+EXPERIMENTS_FIG ?= sac_cpu_realistic sac_cpu_thesis
 results-ch3-figures: setup
-	for exp in sac_cpu_thesis sac_cpu_realistic; do \
-		$(PY) scripts/ch3_figures.py --out results/$$exp/figures --run outputs/experiments/$$exp/seed0 \
-			--episodes 100 --test-case 7 --z-init-mm 40 --no-progress || exit 1; done
+	$(PY) scripts/ch3_figures.py --out results/chapter3/figures --figures 3.12 --search-test-case 3 --no-progress
+	for exp in $(EXPERIMENTS_FIG); do \
+		$(PY) scripts/ch3_figures.py --out results/$$exp/figures --figures 3.14 3.15 \
+			--run outputs/experiments/$$exp/seed0 --episodes 100 --test-case 7 --z-init-mm 40 --no-progress || exit 1; done
 # The chapter-3 report (tables, acceptance checks, Fig. 3.10 / 3.13 plots) from whatever results/ holds.
 results-chapter3: setup
 	$(PY) scripts/ch3_report.py --results results --out results/chapter3
