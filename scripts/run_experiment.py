@@ -1,6 +1,7 @@
 """Run one experiment start to finish and keep its small result files under `results/<name>/`.
 
-    # training: one run per seed (resumable: rerunning continues each seed from its last checkpoint)
+    # training: one run per seed (resumable: rerunning skips complete runs and continues the others from
+    # their last checkpoints)
     python scripts/run_experiment.py sac_cpu_realistic --seeds 0 1 2 --jobs 3 -- pipeline=sac_cpu uncertainty=realistic
     # scripted baselines: one evaluation per method
     python scripts/run_experiment.py baselines_realistic --methods straight_down random_search spiral_search \
@@ -41,6 +42,12 @@ def run_commands(name: str, args: argparse.Namespace) -> list[tuple[str, list[st
         runs.append((f"seed{seed}", [sys.executable, str(ROOT / "scripts" / "train.py"), *overrides, f"seed={seed}",
                                      f"hydra.run.dir={run_dir}", "resume=auto", "progress=false"], run_dir))
     return runs
+
+
+def finished(run_dir: Path, evaluation_only: bool) -> bool:
+    """A run is complete once its last file is written: eval.csv (evaluations) or summary.json (training,
+    written after the final evaluation). Complete runs are only collected again, never rerun."""
+    return (run_dir / ("eval.csv" if evaluation_only else "summary.json")).exists()
 
 
 def collect(run_dir: Path, dest: Path) -> None:
@@ -95,7 +102,11 @@ def main() -> None:
     runs = run_commands(args.name, args)
     results = ROOT / "results" / args.name
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    pending, active, failed = list(runs), [], []
+    done = [run for run in runs if finished(run[2], evaluation_only=bool(args.methods))]
+    for label, _, run_dir in done:
+        collect(run_dir, results / label)
+        print(f"[{args.name}] {label} already complete -> {results / label}", flush=True)
+    pending, active, failed = [run for run in runs if run not in done], [], []
     start = time.time()
     while pending or active:
         while pending and len(active) < args.jobs:
