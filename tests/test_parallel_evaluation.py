@@ -165,7 +165,7 @@ def test_sac_final_evaluation_with_workers_and_videos(tmp_path, one_thread):
     configs = str(Path(__file__).resolve().parents[1] / "configs")
     small = ["pipeline=sac_cpu", "env.image_size=16", "progress=false", "eval.trials=3", "eval.test_cases=[1,4]"]
     with initialize_config_dir(config_dir=configs, version_base=None):
-        serial_cfg = compose(config_name="train", overrides=small)
+        serial_cfg = compose(config_name="train", overrides=[*small, "eval.record_video=false"])
         parallel_cfg = compose(config_name="train", overrides=[*small, "eval.workers=2", "eval.record_video=true"])
     env_kwargs = {"part": "part1", "board": None, "pixels": True, "image_size": 16}
     probe = make_env(**env_kwargs)
