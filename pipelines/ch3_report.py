@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from peginsert.pipelines.eval_report import save_figure, style_test_case_axes
 from peginsert.pipelines.evaluation import display_name
 from peginsert.pipelines.readme_tables import METHOD_LABELS, experiment_rows, format_cell, results_table
 from peginsert.pipelines.report import SUCCESS_KEY, first_reaching
@@ -536,12 +537,7 @@ def plot_learning_curves(groups: Mapping[str, Sequence[Sequence[Mapping]]], path
     axes[0].set_ylabel("success rate (rolling, training episodes)")
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_test_cases(data: PresetData, path: str | Path, title: str = "") -> Path:
@@ -573,20 +569,9 @@ def plot_test_cases(data: PresetData, path: str | Path, title: str = "") -> Path
                     hi.append(0.0 if s is None else s["max"] - s["mean"])
                 kw = {"yerr": [lo, hi], "capsize": 3, "error_kw": {"lw": 1}} if method in AGENTS else {}
                 axes[row_ax, col].bar(xs, means, width, label=_label(method), color=f"C{m}", **kw)
-        axes[0, col].set_title(f"{title + ': ' if title else ''}{part} / {board}")
-        axes[0, col].set_ylabel("Success rate [%]")
-        axes[0, col].set_ylim(0, 105)
-        axes[1, col].set_ylabel("Mean time [s]")
-        axes[1, col].set_xticks(range(len(cases)), [f"Test case {tc}" for tc in cases], rotation=30)
-        for ax in axes[:, col]:
-            ax.grid(axis="y", alpha=0.3)
-        axes[0, col].legend(fontsize="small", ncols=min(3, len(methods)))
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+        style_test_case_axes(axes[:, col], f"{title + ': ' if title else ''}{part} / {board}", cases,
+                             legend_columns=min(3, len(methods)))
+    return save_figure(fig, path)
 
 
 # --- report ------------------------------------------------------------------------------------------------------

@@ -37,14 +37,26 @@ def plot_test_cases(rows: Sequence[Mapping[str, Any]], path: str | Path) -> Path
             label = display_name(method)
             axes[0, col].bar(xs, [0.0 if math.isnan(r) else r for r in rates], width, label=label)
             axes[1, col].bar(xs, [0.0 if math.isnan(t) else t for t in times], width, label=label)
-        axes[0, col].set_title(f"{part} / {board}")
-        axes[0, col].set_ylabel("Success rate [%]")
-        axes[0, col].set_ylim(0, 105)
-        axes[1, col].set_ylabel("Mean time [s]")
-        axes[1, col].set_xticks(range(len(cases)), [f"Test case {tc}" for tc in cases], rotation=30)
-        for ax in axes[:, col]:
-            ax.grid(axis="y", alpha=0.3)
-        axes[0, col].legend(fontsize="small", ncols=min(4, len(methods)))
+        style_test_case_axes(axes[:, col], f"{part} / {board}", cases, legend_columns=min(4, len(methods)))
+    return save_figure(fig, path)
+
+
+def style_test_case_axes(column, title: str, cases, legend_columns: int) -> None:
+    """Labels of one (success rate, mean time) column of a Fig. 3.13 style plot."""
+    column[0].set_title(title)
+    column[0].set_ylabel("Success rate [%]")
+    column[0].set_ylim(0, 105)
+    column[1].set_ylabel("Mean time [s]")
+    column[1].set_xticks(range(len(cases)), [f"Test case {tc}" for tc in cases], rotation=30)
+    for ax in column:
+        ax.grid(axis="y", alpha=0.3)
+    column[0].legend(fontsize="small", ncols=legend_columns)
+
+
+def save_figure(fig, path) -> Path:
+    """Write `fig` as a PNG (parent folders created) and close it."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
