@@ -40,6 +40,8 @@ bench: setup
 # (rerunning resumes unfinished training seeds from their checkpoints). `make readme` regenerates the README
 # tables from results/.
 EXPERIMENT := $(PY) scripts/run_experiment.py
+# Camera seeds trained side by side (3 fit one ~100 min window on 2 cores; 1 finishes seed by seed).
+CPU_SEED_JOBS ?= 3
 BASELINE_METHODS := straight_down random_search spiral_search pose_servo
 .PHONY: results-baselines-thesis results-baselines-realistic results-sac-state-thesis results-sac-state-realistic \
 	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-ch3-figures readme
@@ -53,9 +55,9 @@ results-sac-state-thesis: setup
 results-sac-state-realistic: setup
 	$(EXPERIMENT) sac_state_realistic --seeds 0 1 2 --jobs 1 -- pipeline=sac_state uncertainty=realistic
 results-sac-cpu-thesis: setup
-	$(EXPERIMENT) sac_cpu_thesis --seeds 0 1 2 --jobs 3 -- pipeline=sac_cpu uncertainty=thesis
+	$(EXPERIMENT) sac_cpu_thesis --seeds 0 1 2 --jobs $(CPU_SEED_JOBS) -- pipeline=sac_cpu uncertainty=thesis
 results-sac-cpu-realistic: setup
-	$(EXPERIMENT) sac_cpu_realistic --seeds 0 1 2 --jobs 3 -- pipeline=sac_cpu uncertainty=realistic
+	$(EXPERIMENT) sac_cpu_realistic --seeds 0 1 2 --jobs $(CPU_SEED_JOBS) -- pipeline=sac_cpu uncertainty=realistic
 results-camera-resolution: setup
 	$(PY) scripts/camera_resolution.py --out results/camera_resolution
 readme: setup
