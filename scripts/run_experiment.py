@@ -1,7 +1,7 @@
 """Run one experiment start to finish and keep its small result files under `results/<name>/`.
 
-    # training: one run per seed (resumable: rerunning skips complete runs and continues the others from
-    # their last checkpoints)
+    # training: one run per seed (resumable: rerunning skips runs whose files are under results/ or whose
+    # run directory is complete, and continues the others from their last checkpoints)
     python scripts/run_experiment.py sac_cpu_realistic --seeds 0 1 2 --jobs 3 -- pipeline=sac_cpu uncertainty=realistic
     # scripted baselines: one evaluation per method
     python scripts/run_experiment.py baselines_realistic --methods straight_down random_search spiral_search \
@@ -48,6 +48,12 @@ def finished(run_dir: Path, evaluation_only: bool) -> bool:
     """A run is complete once its last file is written: eval.csv (evaluations) or summary.json (training,
     written after the final evaluation). Complete runs are only collected again, never rerun."""
     return (run_dir / ("eval.csv" if evaluation_only else "summary.json")).exists()
+
+
+def committed(results_dir: Path, evaluation_only: bool) -> bool:
+    """The run's files are already under results/ (e.g. committed by an earlier session whose outputs/
+    are gone): it is skipped, so a sweep continues on a fresh machine."""
+    return finished(results_dir, evaluation_only) and (results_dir / "eval.csv").exists()
 
 
 def collect(run_dir: Path, dest: Path) -> None:
@@ -102,11 +108,15 @@ def main() -> None:
     runs = run_commands(args.name, args)
     results = ROOT / "results" / args.name
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    done = [run for run in runs if finished(run[2], evaluation_only=bool(args.methods))]
+    evaluation_only = bool(args.methods)
+    kept = [run for run in runs if committed(results / run[0], evaluation_only)]
+    for label, _, _ in kept:
+        print(f"[{args.name}] {label} already in {results / label}: skipped", flush=True)
+    done = [run for run in runs if run not in kept and finished(run[2], evaluation_only)]
     for label, _, run_dir in done:
         collect(run_dir, results / label)
         print(f"[{args.name}] {label} already complete -> {results / label}", flush=True)
-    pending, active, failed = [run for run in runs if run not in done], [], []
+    pending, active, failed = [run for run in runs if run not in done and run not in kept], [], []
     start = time.time()
     while pending or active:
         while pending and len(active) < args.jobs:

@@ -1,0 +1,60 @@
+"""scripts/run_experiment.py: which runs a sweep starts, skips and collects."""
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def run_experiment(tmp_path, monkeypatch):
+    spec = importlib.util.spec_from_file_location("_run_experiment", ROOT / "scripts" / "run_experiment.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    monkeypatch.setattr(module, "ROOT", tmp_path)
+    # A stand-in for scripts/train.py: writes what a finished training run leaves in hydra.run.dir.
+    fake_train = tmp_path / "scripts" / "train.py"
+    fake_train.parent.mkdir()
+    fake_train.write_text(
+        "import json, sys\nfrom pathlib import Path\n"
+        "args = dict(a.split('=', 1) for a in sys.argv[1:])\n"
+        "run = Path(args['hydra.run.dir']); run.mkdir(parents=True, exist_ok=True)\n"
+        "(run / 'eval.csv').write_text('test_case,success_rate\\n1,0.5\\n')\n"
+        "(run / 'summary.json').write_text(json.dumps({'seed': int(args['seed'])}))\n")
+    return module
+
+
+def _commit(results: Path, label: str, rate: str) -> None:
+    (results / label).mkdir(parents=True)
+    (results / label / "eval.csv").write_text(f"test_case,success_rate\n1,{rate}\n")
+    (results / label / "summary.json").write_text("{}")
+
+
+def test_committed_runs_are_skipped_on_a_fresh_machine(run_experiment, tmp_path, monkeypatch, capsys):
+    results = tmp_path / "results" / "exp"
+    _commit(results, "seed0", "1.0")  # committed by an earlier session; outputs/ is gone
+    monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0", "1", "--", "pipeline=x"])
+    run_experiment.main()
+    out = capsys.readouterr().out
+    assert "seed0 already in" in out and "start seed0" not in out
+    assert "start seed1" in out
+    assert not (tmp_path / "outputs" / "experiments" / "exp" / "seed0").exists()
+    assert json.loads((results / "seed1" / "summary.json").read_text()) == {"seed": 1}
+    merged = (results / "eval.csv").read_text().splitlines()
+    assert merged == ["run,test_case,success_rate", "seed0,1,1.0", "seed1,1,0.5"]
+
+
+def test_finished_outputs_are_collected_not_rerun(run_experiment, tmp_path, monkeypatch, capsys):
+    run_dir = tmp_path / "outputs" / "experiments" / "exp" / "seed0"
+    run_dir.mkdir(parents=True)
+    (run_dir / "eval.csv").write_text("test_case,success_rate\n1,0.25\n")
+    (run_dir / "summary.json").write_text("{}")
+    monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0"])
+    run_experiment.main()
+    out = capsys.readouterr().out
+    assert "seed0 already complete" in out and "start seed0" not in out
+    assert (tmp_path / "results" / "exp" / "seed0" / "eval.csv").read_text().endswith("1,0.25\n")
