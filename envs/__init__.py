@@ -6,9 +6,10 @@ catalogue (`part_names`, `board_names`, `get_part`, `get_board`) and `TEST_CASES
 
 from peginsert.envs.catalogue import board_names, get_board, get_part, part_names
 from peginsert.envs.mdp import TEST_CASES, InsertionMDP, MDPConfig, ZInitCurriculum
+from peginsert.envs.registration import ENV_ID, register_envs
 from peginsert.envs.specs import BoardSpec, PartSpec, PinSpec
 
-__all__ = ["TEST_CASES", "BoardSpec", "InsertionMDP", "MDPConfig", "PartSpec", "PinSpec", "ZInitCurriculum",
+__all__ = ["ENV_ID", "TEST_CASES", "BoardSpec", "InsertionMDP", "MDPConfig", "PartSpec", "PinSpec", "ZInitCurriculum",
            "board_names", "get_board", "get_part", "make_env", "part_names"]
 
 
@@ -52,3 +53,6 @@ def make_env(part="part1", board=None, test_case=None, pixels=True, image_size=6
         **overrides,
     )
     return InsertionEnv(settings, seed=seed, device=device)
+
+
+register_envs()

@@ -8,7 +8,11 @@ list of allowed names); `build_dm_env` assembles scene, physics, MDP and task in
 from __future__ import annotations
 
 import dataclasses
+import importlib
+import importlib.util
+import math
 import os
+import sys
 from collections.abc import Mapping
 from typing import Any
 
@@ -52,16 +56,22 @@ class EnvSettings:
         if len(shape) != 2 or not all(isinstance(v, int) and v >= 8 for v in shape):
             raise ValueError(f"image_size must be an int >= 8 or (height, width) ints >= 8, got {size!r}")
         object.__setattr__(self, "image_size", size if isinstance(size, int) else shape)
+        positive = {"physics_timestep": self.physics_timestep, "ft_cutoff_hz": self.ft_cutoff_hz,
+                    "camera_distance_mm": self.camera_distance_mm}
+        for name, value in positive.items():
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if self.friction is not None and not (math.isfinite(self.friction) and self.friction >= 0):
+            raise ValueError(f"friction must be a finite number >= 0 (or None for the MJCF value), got "
+                             f"{self.friction!r}")
+        if not 0 < self.camera_fovy_deg < 180:
+            raise ValueError(f"camera_fovy_deg must lie in (0, 180), got {self.camera_fovy_deg!r}")
 
     @property
     def image_shape(self) -> tuple[int, int]:
         """(height, width) of the camera frames."""
         size = self.image_size
         return (size, size) if isinstance(size, int) else size
-        if self.physics_timestep <= 0:
-            raise ValueError(f"physics_timestep must be > 0, got {self.physics_timestep}")
-        if self.friction is not None and self.friction < 0:
-            raise ValueError(f"friction must be >= 0, got {self.friction}")
 
 
 _MDP_FIELDS = {f.name for f in dataclasses.fields(MDPConfig)}
@@ -108,8 +118,16 @@ def make_settings(part: str | PartSpec | Mapping = "part1", board: str | BoardSp
 
 
 def use_headless_rendering() -> None:
-    """Headless EGL rendering unless the user chose a backend; must run before dm_control is imported."""
+    """Headless EGL rendering unless the user chose a backend; must run before dm_control is imported.
+
+    Also loads triton (when installed) before the GL driver: Mesa's llvmpipe, which EGL loads on a machine
+    without a GPU, and triton's bundled LLVM crash the process (SIGSEGV) when triton comes second, which
+    happens as soon as user code builds a torch optimizer (torch._dynamo imports triton). Loaded first,
+    both coexist (tests/test_gym_env.py runs both import orders in subprocesses).
+    """
     os.environ.setdefault("MUJOCO_GL", "egl")
+    if "dm_control" not in sys.modules and importlib.util.find_spec("triton") is not None:
+        importlib.import_module("triton")
 
 
 def build_dm_env(settings: EnvSettings, seed: int | None = 0):

@@ -2,9 +2,11 @@
 
     gymnasium.make("peginsert.envs.gym_env:peginsert/Insertion-v0", part="part1", test_case=2)
 
-gymnasium >= 1.0 has no plugin entry points: it imports the module named before the colon, and this
-module registers the id when imported (its only import-time effect; `import peginsert` registers
-nothing). Accepts the same keyword arguments as `make_env`.
+    import peginsert.envs; gymnasium.make("peginsert/Insertion-v0")   # the same: the package registers it
+
+gymnasium >= 1.0 has no plugin entry points: it imports the module named before the colon. Registration
+(`peginsert.envs.registration`) is the only import-time effect of `peginsert.envs`. Accepts the same
+keyword arguments as `make_env`.
 """
 
 from __future__ import annotations
@@ -19,8 +21,7 @@ from peginsert.envs.factory import (
     make_settings,
     use_headless_rendering,
 )
-
-ENV_ID = "peginsert/Insertion-v0"
+from peginsert.envs.registration import ENV_ID  # noqa: F401  (re-exported)
 
 
 class InsertionGymEnv(gymnasium.Env):
@@ -76,10 +77,3 @@ class InsertionGymEnv(gymnasium.Env):
     def render(self):
         return self._dm_env.physics.render(*self.settings.image_shape, camera_id="camera_0")
 
-
-def register_envs() -> None:
-    if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point="peginsert.envs.gym_env:InsertionGymEnv", max_episode_steps=None)
-
-
-register_envs()

@@ -12,9 +12,9 @@ It mirrors the interface of ``peginsert.envs.make_env`` (thesis §3.1) without a
   so by default every episode lasts exactly ``max_steps`` steps).
 
 Observations are random but reproducible: they come from a ``torch.Generator`` seeded by
-``seed`` (constructor) or :meth:`set_seed`. The wrench is drawn with a large scale
-(``wrench_scale``, N / N·m), the pose and twist with small ones, so state transforms such as symlog
-see realistic magnitudes.
+``seed`` (constructor) or :meth:`set_seed`. The wrench is drawn with a large scale (``wrench_scale``;
+the env reports force in N and torque in N mm), the pose and twist with small ones, so state transforms
+such as symlog see realistic magnitudes.
 
 Import it from tests as ``from mock_insertion_env import MockInsertionEnv`` (pytest puts ``tests/``
 on ``sys.path``).

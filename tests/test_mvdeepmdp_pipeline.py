@@ -19,7 +19,7 @@ from peginsert.pipelines.transfer import SCENARIOS, THESIS_TABLES, run_transfer,
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = str(ROOT / "configs")
-THESIS = Path("/work/shared/thesis.md")
+THESIS = ROOT.parent / "shared" / "thesis.md"  # the specification, beside the checkout
 TINY = ["progress=false", "env.image_size=16", "model.image_channels=[4,4,4,4]", "model.latent_dim=8",
         "model.embedding_dim=8", "model.transition_hidden=[16]", "model.reward_hidden=[16]",
         "model.joint_transition_hidden=[16]", "model.encoder_kwargs.state_hidden=[16]", "loss.hidden=[16,16]",
