@@ -86,26 +86,14 @@ from torchrl.data import Composite, Unbounded
 from torchrl.objectives import LossModule, SoftUpdate
 
 from .fusion import GPoE
-from .mvdeepmdp import MVDeepMDP, diag_gaussian_kl, read_latent_state, write_latent_state
+from .mvdeepmdp import MVDeepMDP, MVDeepMDPRepresentation, diag_gaussian_kl, read_latent_state
+from .offpolicy_update import OffPolicyUpdater, RepresentationObjective, TransitionRepresentation
 
 __all__ = [
-    "MVDEEPMDP_DEFAULTS",
     "MVDeepMDPLoss",
-    "MVDeepMDPUpdater",
     "make_mvdeepmdp_updater",
     "make_representation_optimizer",
 ]
-
-#: Thesis Table A.2 values used as defaults.
-MVDEEPMDP_DEFAULTS: dict[str, object] = {
-    "beta": 1.0,
-    "reward_std": 0.2,
-    "latent_dim": 128,
-    "lr": 3e-4,
-    "betas": (0.9, 0.999),
-    "weight_decay": 0.01,
-}
-
 
 class MVDeepMDPLoss(LossModule):
     """Negative MVDeepMDP ELBO (eq. 4.12-4.14; MoE eq. 4.15; ablations eq. 4.19/4.20).
@@ -161,7 +149,7 @@ class MVDeepMDPLoss(LossModule):
         no_reward: bool = False,
         no_views: bool = False,
         no_joint_gpoe: bool | None = None,
-        detach_next_posterior: bool = True,
+        detach_next_posterior: bool = False,
     ) -> None:
         super().__init__()
         feedforward = model.joint_transition_type == "feedforward"
@@ -244,19 +232,6 @@ class MVDeepMDPLoss(LossModule):
             self._out_keys = keys
         return self._out_keys
 
-    # ------------------------------------------------------------------ representation
-    def represent(self, tensordict: TensorDictBase, *, sample: bool = True) -> TensorDictBase:
-        """Shallow copy of ``tensordict`` with the representation of ``obs`` (graph) and of
-        ``("next", obs)`` (``no_grad`` when ``detach_next_posterior``) written under the state keys.
-        ``z_joint`` / ``("next", z_joint)`` are what SAC's actor and critics read."""
-        td = tensordict.copy()
-        keys = self._state_keys
-        write_latent_state(td, self.model.encode(td, sample=sample), keys)
-        next_td = td.get("next")
-        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.detach_next_posterior):
-            write_latent_state(next_td, self.model.encode(next_td, sample=True), keys)
-        return td
-
     # ------------------------------------------------------------------ loss
     def _reward(self, td: TensorDictBase, like: torch.Tensor) -> torch.Tensor:
         r = td.get(("next", self.tensor_keys.reward))
@@ -265,9 +240,11 @@ class MVDeepMDPLoss(LossModule):
         return r.to(like.dtype)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if tensordict.get(self.tensor_keys.z_joint, None) is None:
-            tensordict = self.represent(tensordict)
         keys = self._state_keys
+        missing = [k for k in (keys["z_joint"], ("next", keys["joint_loc"])) if k not in tensordict.keys(True)]
+        if missing:
+            raise KeyError(f"the ELBO reads the representation's keys; {missing} are missing: run the model's "
+                           "representation pass first (MVDeepMDP.representation(), see make_mvdeepmdp_updater)")
         s_t = read_latent_state(tensordict, keys)
         s_n = read_latent_state(tensordict.get("next"), keys)
         if self.detach_next_posterior:
@@ -366,7 +343,7 @@ class MVDeepMDPLoss(LossModule):
 
 
 # --------------------------------------------------------------------------------------------------
-# update loop (Algorithm 7)
+# MVDeepMDP as a plug-in of the off-policy core (Algorithm 7)
 # --------------------------------------------------------------------------------------------------
 
 
@@ -382,171 +359,6 @@ def make_representation_optimizer(
     )
 
 
-class MVDeepMDPUpdater:
-    """One MVDeepMDP + SAC update per :meth:`update` call, in the order of Algorithm 7.
-
-    See the module docstring for the schedule. Per update: 1 encoder forward with graph (obs) and
-    1 forward without (next obs; with graph if ``detach_next_posterior=False``), whatever the number
-    of SAC networks. ``td_error`` is written into the input batch under the SAC loss' priority key
-    (``replay_buffer.update_tensordict_priority(batch)`` works right after).
-
-    Args:
-        elbo_loss: :class:`MVDeepMDPLoss` (owns the model).
-        sac_loss: a TorchRL ``SACLoss`` whose actor/critics read ``elbo_loss.tensor_keys.z_joint``
-            (built by :func:`make_mvdeepmdp_updater` with ``peginsert.components.sac``).
-        representation_optimizer: AdamW over the model (:func:`make_representation_optimizer`).
-        critic_optimizer, actor_optimizer, alpha_optimizer: SAC optimisers (alpha None if fixed).
-        target_updater: ``SoftUpdate`` on ``sac_loss``.
-        actor_update_every: actor/alpha period (2).
-        critic_trains_representation: let the critic loss' gradient reach Phi through ``z_joint``.
-        max_grad_norm: clip the critic, representation and actor gradient norms (None: off).
-    """
-
-    def __init__(
-        self,
-        *,
-        elbo_loss: MVDeepMDPLoss,
-        sac_loss,
-        representation_optimizer: torch.optim.Optimizer,
-        critic_optimizer: torch.optim.Optimizer,
-        actor_optimizer: torch.optim.Optimizer,
-        alpha_optimizer: torch.optim.Optimizer | None,
-        target_updater,
-        actor_update_every: int = 2,
-        critic_trains_representation: bool = True,
-        max_grad_norm: float | None = None,
-    ) -> None:
-        if int(actor_update_every) < 1:
-            raise ValueError(f"actor_update_every must be >= 1, got {actor_update_every}")
-        z_key = elbo_loss.tensor_keys.z_joint
-        if z_key not in list(sac_loss.actor_network.in_keys):
-            raise ValueError(
-                f"the SAC actor reads {list(sac_loss.actor_network.in_keys)}, not the ELBO's z_joint key "
-                f"{z_key!r}; build SAC on that key or call elbo_loss.set_keys(z_joint=...)"
-            )
-        self.elbo_loss = elbo_loss
-        self.model = elbo_loss.model
-        self.sac_loss = sac_loss
-        self.representation_optimizer = representation_optimizer
-        self.critic_optimizer = critic_optimizer
-        self.actor_optimizer = actor_optimizer
-        self.alpha_optimizer = alpha_optimizer
-        self.target_updater = target_updater
-        self.actor_update_every = int(actor_update_every)
-        self.critic_trains_representation = bool(critic_trains_representation)
-        self.max_grad_norm = max_grad_norm
-        self.num_updates = 0
-        self.policy = None  # set by make_mvdeepmdp_updater
-        self.sac_modules = None
-
-    @staticmethod
-    def _params(opt: torch.optim.Optimizer | None) -> list[torch.Tensor]:
-        return [] if opt is None else [p for g in opt.param_groups for p in g["params"]]
-
-    @staticmethod
-    def _check_finite(values: Mapping[str, torch.Tensor], n: int) -> None:
-        from .sac import NonFiniteLossError
-
-        bad = [k for k, v in values.items() if not bool(torch.isfinite(v.detach()).all())]
-        if bad:
-            raise NonFiniteLossError(
-                f"non-finite MVDeepMDP/SAC term(s) {bad} at update {n}; no parameter changed by this step"
-            )
-
-    def _clip(self, groups: Mapping[str, list[torch.Tensor]], n: int) -> dict[str, float]:
-        if self.max_grad_norm is None:
-            return {}
-        norms = {
-            f"grad_norm_{k}": torch.nn.utils.clip_grad_norm_(p, self.max_grad_norm)
-            for k, p in groups.items()
-            if p
-        }
-        self._check_finite(norms, n)
-        return {k: float(v) for k, v in norms.items()}
-
-    def represent(self, batch: TensorDictBase) -> TensorDictBase:
-        return self.elbo_loss.represent(batch)
-
-    def update(self, batch: TensorDictBase) -> dict[str, object]:
-        n = self.num_updates + 1
-        do_actor = n % self.actor_update_every == 0
-        sac = self.sac_loss
-        z_key = self.elbo_loss.tensor_keys.z_joint
-
-        # 0. one representation pass per time step
-        td = self.represent(batch)
-        # 1. critic (Alg. 7 line 12)
-        td_critic = td
-        if not self.critic_trains_representation:
-            td_critic = td.copy()
-            td_critic.set(z_key, td.get(z_key).detach())
-        loss_q, meta_q = sac.qvalue_v2_loss(td_critic)
-        td_error = meta_q["td_error"].detach()
-        # 2. model (line 13)
-        elbo = self.elbo_loss(td)
-        model_terms = {k: elbo.get(k) for k in self.elbo_loss.loss_keys}
-        self._check_finite({"loss_qvalue": loss_q, **model_terms}, n)
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        self.representation_optimizer.zero_grad(set_to_none=True)
-        (loss_q + sum(model_terms.values())).backward()
-        stats: dict[str, object] = self._clip(
-            {
-                "critic": self._params(self.critic_optimizer),
-                "representation": self._params(self.representation_optimizer),
-            },
-            n,
-        )
-        self.critic_optimizer.step()
-        self.representation_optimizer.step()
-        stats["loss_qvalue"] = float(loss_q.detach())
-        stats.update({k: float(v.detach()) for k, v in elbo.items()})
-        # 3./4. actor and alpha (lines 14-15) on a detached z_joint, with the updated critic
-        if do_actor:
-            td_actor = td.detach()
-            loss_actor, meta_a = sac.actor_loss(td_actor)
-            log_prob = meta_a["log_prob"]
-            weights = sac._maybe_get_priority_weight(td_actor)
-            loss_alpha = sac._reduce_loss(sac.alpha_loss(log_prob), tensordict=td_actor, weights=weights)
-            self._check_finite({"loss_actor": loss_actor, "loss_alpha": loss_alpha}, n)
-            self.actor_optimizer.zero_grad(set_to_none=True)
-            if self.alpha_optimizer is not None:
-                self.alpha_optimizer.zero_grad(set_to_none=True)
-            (loss_actor + loss_alpha).backward()
-            stats.update(self._clip({"actor": self._params(self.actor_optimizer)}, n))
-            self.actor_optimizer.step()
-            if self.alpha_optimizer is not None:
-                self.alpha_optimizer.step()
-            stats.update(
-                loss_actor=float(loss_actor.detach()),
-                loss_alpha=float(loss_alpha.detach()),
-                alpha=float(sac.log_alpha.detach().exp()),
-                entropy=float(-log_prob.detach().mean()),
-            )
-        # 5. target (line 16)
-        self.target_updater.step()
-        self.num_updates = n
-        batch.set(sac.tensor_keys.priority, td_error)
-        stats.update(td_error=td_error, actor_updated=do_actor, num_updates=n)
-        return stats
-
-    def state_dict(self) -> dict[str, object]:
-        return {
-            "num_updates": self.num_updates,
-            "representation_optimizer": self.representation_optimizer.state_dict(),
-            "critic_optimizer": self.critic_optimizer.state_dict(),
-            "actor_optimizer": self.actor_optimizer.state_dict(),
-            "alpha_optimizer": None if self.alpha_optimizer is None else self.alpha_optimizer.state_dict(),
-        }
-
-    def load_state_dict(self, state: Mapping[str, object]) -> None:
-        self.num_updates = int(state["num_updates"])
-        self.representation_optimizer.load_state_dict(state["representation_optimizer"])
-        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
-        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
-        if self.alpha_optimizer is not None and state.get("alpha_optimizer") is not None:
-            self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
-
-
 def make_mvdeepmdp_updater(
     model: MVDeepMDP,
     action_spec,
@@ -556,7 +368,7 @@ def make_mvdeepmdp_updater(
     no_reward: bool = False,
     no_views: bool = False,
     no_joint_gpoe: bool | None = None,
-    detach_next_posterior: bool = True,
+    detach_next_posterior: bool = False,
     lr: float = 3e-4,
     weight_decay: float = 0.01,
     sac_lr: float = 3e-4,
@@ -572,14 +384,18 @@ def make_mvdeepmdp_updater(
     critic_trains_representation: bool = True,
     max_grad_norm: float | None = None,
     device: torch.device | str | None = None,
-) -> MVDeepMDPUpdater:
-    """ELBO loss + SAC on ``z_key`` (``peginsert.components.sac``) + optimisers + :class:`MVDeepMDPUpdater`.
+) -> OffPolicyUpdater:
+    """The off-policy core with the ELBO plugged in: SAC on ``z_key``, AdamW on Phi.
 
-    The SAC actor/critics (2x512 ReLU, Table A.2) are built by ``make_sac_modules`` as a
-    "state-only" SAC whose single feature key is ``z_key`` (``dim = model.latent_dim``), so the same
-    SACLoss / optimiser code as for pixel SAC runs on ``z_joint``. The returned updater's
-    ``policy`` is ``TensorDictSequential(model.policy_module(z_key), actor)`` for collection
-    (raw observations in, ``action`` out) and ``sac_modules`` holds the SAC modules.
+    * representation: :class:`~peginsert.components.mvdeepmdp.MVDeepMDPRepresentation` on obs (graph) and next
+      obs (graph too unless ``detach_next_posterior``: the ELBO differentiates both arguments of its KLs).
+    * objective ``"representation"``: :class:`MVDeepMDPLoss`, stepped by AdamW over every model parameter,
+      after the critic (Alg. 7 line 13); the critic's gradient reaches Phi when ``critic_trains_representation``.
+    * SAC: actor/critics (2x512 ReLU, Table A.2) from ``make_sac_modules`` as a "state-only" SAC whose single
+      feature key is ``z_key`` (``dim = model.latent_dim``).
+
+    The returned updater also carries ``policy`` = ``TensorDictSequential(model.policy_module(z_key), actor)``
+    (raw observations in, ``action`` out; the collection and evaluation policy) and ``sac_modules``.
     """
     from .sac import make_sac_loss, make_sac_modules, make_sac_optimizers
 
@@ -607,14 +423,17 @@ def make_mvdeepmdp_updater(
     if device is not None:
         sac_loss.to(device)
     opts = make_sac_optimizers(sac_loss, lr=sac_lr, alpha_lr=alpha_lr, alpha_betas=alpha_betas)
-    updater = MVDeepMDPUpdater(
-        elbo_loss=loss,
-        sac_loss=sac_loss,
-        representation_optimizer=make_representation_optimizer(model, lr=lr, weight_decay=weight_decay),
+    objective = RepresentationObjective(
+        "representation", loss, make_representation_optimizer(model, lr=lr, weight_decay=weight_decay),
+        needs_next_grad=not detach_next_posterior)
+    updater = OffPolicyUpdater(
+        sac_loss,
         critic_optimizer=opts.critic,
         actor_optimizer=opts.actor,
         alpha_optimizer=opts.alpha,
         target_updater=SoftUpdate(sac_loss, tau=float(tau)),
+        representation=TransitionRepresentation(MVDeepMDPRepresentation(model, loss._state_keys)),
+        objectives=[objective],
         actor_update_every=actor_update_every,
         critic_trains_representation=critic_trains_representation,
         max_grad_norm=max_grad_norm,

@@ -67,6 +67,7 @@ __all__ = [
     "LatentState",
     "MVDeepMDP",
     "MVDeepMDPPolicyModule",
+    "MVDeepMDPRepresentation",
     "LATENT_STATE_KEYS",
     "diag_gaussian_kl",
     "gaussian_nll",
@@ -480,13 +481,12 @@ class MVDeepMDP(nn.Module):
         loc, scale, emb = self.encoder(*self._inputs(obs))
         joint = self.fuse(loc, scale, emb)
         if isinstance(joint, UniformMixture):
+            # The policy input is the average over the experts at training (of their samples) and at
+            # evaluation (of their means): the same kind of input both times. One expert's sample (a draw of
+            # the mixture) would differ from the evaluation input by the spread between experts. Eq. 4.15
+            # (the ELBO) still uses every expert's own sample, z_views.
             z_views = Normal(loc, scale).rsample() if sample else loc
-            if sample:
-                idx = torch.randint(loc.shape[0], loc.shape[1:-1], device=loc.device)
-                index = idx.unsqueeze(0).unsqueeze(-1).expand(1, *loc.shape[1:])
-                z_joint = z_views.gather(0, index).squeeze(0)
-            else:
-                z_joint = loc.mean(0)
+            z_joint = z_views.mean(0)
             joint_loc, joint_scale = joint.mean, joint.stddev
         else:
             base = joint.base_dist if isinstance(joint, Independent) else joint
@@ -527,6 +527,23 @@ class MVDeepMDP(nn.Module):
     ) -> MVDeepMDPPolicyModule:
         """TensorDict module ``obs -> z_joint`` for ``TensorDictSequential(model.policy_module(), actor)``."""
         return MVDeepMDPPolicyModule(self, out_key=out_key, sample_at_eval=sample_at_eval)
+
+
+class MVDeepMDPRepresentation(TensorDictModuleBase):
+    """The representation pass of one time step (encoders + fusion, samples): writes every
+    :class:`LatentState` field under ``keys`` (field -> key, default :data:`LATENT_STATE_KEYS`). Wrapped in
+    :class:`~peginsert.components.offpolicy_update.TransitionRepresentation` it fills obs and next obs for
+    the ELBO and SAC."""
+
+    def __init__(self, model: MVDeepMDP, keys: Mapping[str, object] | None = None) -> None:
+        super().__init__()
+        self.model = model
+        self.keys = {**LATENT_STATE_KEYS, **dict(keys or {})}
+        self.in_keys = list(model.in_keys)
+        self.out_keys = [self.keys[f.name] for f in fields(LatentState)]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return write_latent_state(tensordict, self.model.encode(tensordict, sample=True), self.keys)
 
 
 class MVDeepMDPPolicyModule(TensorDictModuleBase):

@@ -13,8 +13,9 @@ directly (its in_keys are ``embedding``, ``("next", "embedding")``, ``action``, 
 ``num_qvalue_nets=2``, ``alpha_init=0.01``, ``target_entropy=-dim(A)/2``, ``delay_qvalue=True``,
 ``fixed_alpha=False``, a TD(0) value estimator with ``gamma=0.95``; ``SoftUpdate(tau=0.01)``.
 
-Encode once (:class:`SACUpdater`): per update the shared encoder runs exactly twice, on the
-observation (with grad) and on the next observation (under ``no_grad``); the loss terms are then
+Encode once (:class:`~peginsert.components.offpolicy_update.OffPolicyUpdater` with the encoder as its
+representation): the shared encoder runs on the observation (with grad) and on the next observation (under
+``no_grad``), plus once more without grad for the actor on actor updates; the loss terms are then
 computed from the embeddings. Plain TorchRL composition (actor = encoder -> head, critic =
 encoder -> head) re-encodes the images on every network call inside ``SACLoss``: the actor on obs
 and on next obs, the critic ensemble (vmapped over 2 nets) on obs, the target ensemble on next obs
@@ -24,19 +25,9 @@ equivalence test only).
 
 SAC-AE gradient stopping (Yarats et al. 2021; thesis §3.4): the critic loss is computed on the
 tensordict whose ``embedding`` carries the encoder graph, the actor loss (and from it the alpha
-loss) on a copy whose ``embedding`` is detached, so the encoder is trained by the critic only.
-
-SACLoss internals relied on (torchrl 0.14.1, ``torchrl/objectives/sac.py``, version-2 SAC, i.e.
-no value network): ``SACLoss.forward`` = ``qvalue_v2_loss(td)`` (which calls
-``_compute_target_v2``: actor on ``td["next"]`` and the target critics on ``td["next"]`` under
-``no_grad``, then the critics on ``td``) + ``actor_loss(td)`` (actor on ``td``, critics with
-*detached parameters* but un-detached inputs on ``td``) + ``alpha_loss(log_prob)``, reduced with
-``_reduce_loss`` and the ``priority_weight`` entry when present; ``td_error`` =
-``max_i |Q_i - y|`` is written under the loss' ``priority`` key (``"td_error"``). The updater calls
-these same public methods (plus the pinned private ``_reduce_loss`` / ``_maybe_get_priority_weight``
-for the alpha term) so that (a) the actor half can be skipped on critic-only updates and (b) the
-actor loss sees a detached embedding (``actor_loss`` alone would let the critic's *input* gradient
-reach the encoder, since only the critic's parameters are detached there).
+loss) on an embedding without graph, so the encoder is trained by the critic only (``actor_loss`` alone
+would let the critic's *input* gradient reach the encoder, since only the critic's parameters are
+detached there). The update order and its checks live in the off-policy core.
 """
 
 from __future__ import annotations
@@ -46,22 +37,20 @@ from dataclasses import dataclass, field
 
 import torch
 import torch.nn.functional as F
-from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
 from .encoders import THESIS_IMAGE_CHANNELS, feature_dim_from_spec, make_multimodal_encoder
+from .offpolicy_update import NonFiniteLossError, OffPolicyUpdater, TransitionRepresentation
 from .transforms import PixelScale
 
 __all__ = [
-    "SAC_DEFAULTS",
     "PixelScaledEncoder",
     "TanhBoundedNormalParams",
     "SACModules",
     "SACOptimizers",
-    "SACUpdater",
     "NonFiniteLossError",
     "make_sac_modules",
     "make_sac_loss",
@@ -69,22 +58,6 @@ __all__ = [
     "make_sac_optimizers",
     "make_sac_updater",
 ]
-
-#: Thesis Table A.1 / §3.4 / §3.5.1 values used as defaults below.
-SAC_DEFAULTS: dict[str, object] = {
-    "gamma": 0.95,
-    "tau": 0.01,
-    "alpha_init": 0.01,
-    "lr": 3e-4,
-    "alpha_betas": (0.5, 0.999),
-    "actor_update_every": 2,
-    "log_std_bounds": (-11.5, 1.6),
-    "hidden": (512, 512),
-    "image_out": 128,
-    "state_out": 64,
-    "num_qvalue_nets": 2,
-}
-
 
 # --------------------------------------------------------------------------------------------------
 # networks
@@ -130,13 +103,13 @@ class PixelScaledEncoder(nn.Module):
 class TanhBoundedNormalParams(nn.Module):
     r"""Split ``[*B, 2A]`` into ``loc`` and ``scale`` with a bounded log-std.
 
-    ``mapping="tanh"`` (default, SAC-AE / DrQ form, the lineage the thesis cites for its
-    gradient stopping):
+    ``mapping="tanh"`` (SAC-AE / DrQ form, the lineage the thesis cites for its gradient stopping):
 
     .. math:: \log\sigma = l_{min} + \tfrac12 (l_{max} - l_{min}) (\tanh r + 1) \in (l_{min}, l_{max})
 
     so a fresh network starts at the midpoint (``-4.95`` for thesis bounds, sigma ~ 0.007, which
-    the entropy tuning then raises). ``mapping="softclamp"``:
+    the entropy tuning then raises: in practice too slowly, the policy does not explore).
+    ``mapping="softclamp"`` (default, as every preset):
     :math:`\log\sigma = l_{min} + \mathrm{softplus}(l_{max} - \mathrm{softplus}(l_{max} - r) - l_{min})`,
     a smooth clamp (~identity inside the range, so sigma starts near 1 as in the original SAC).
     ``mapping="clamp"``: hard ``clamp(r, l_min, l_max)`` (zero gradient outside the range).
@@ -146,7 +119,7 @@ class TanhBoundedNormalParams(nn.Module):
 
     MAPPINGS = ("tanh", "softclamp", "clamp")
 
-    def __init__(self, *, log_std_bounds: Sequence[float] = (-11.5, 1.6), mapping: str = "tanh") -> None:
+    def __init__(self, *, log_std_bounds: Sequence[float] = (-11.5, 1.6), mapping: str = "softclamp") -> None:
         super().__init__()
         lo, hi = (float(b) for b in log_std_bounds)
         if not lo < hi:
@@ -237,7 +210,7 @@ def make_sac_modules(
     state_out: int = 64,
     hidden: Sequence[int] = (512, 512),
     log_std_bounds: Sequence[float] = (-11.5, 1.6),
-    log_std_mapping: str = "tanh",
+    log_std_mapping: str = "softclamp",
     num_qvalue_nets: int = 2,
     use_encoder: bool = True,
     embedding_key: str = "embedding",
@@ -505,184 +478,6 @@ def make_sac_optimizers(
     )
 
 
-class NonFiniteLossError(FloatingPointError):
-    """A SAC loss term (or gradient norm) is NaN/inf; raised before any parameter is changed."""
-
-
-class SACUpdater:
-    """One SAC gradient update per :meth:`update` call, encoding the images once.
-
-    Per update ``n`` (counted from 1):
-
-    1. ``encoder`` (if any) writes ``embedding`` on the batch (with grad) and
-       ``("next", "embedding")`` under ``no_grad``: two encoder calls in total.
-    2. critic loss ``loss.qvalue_v2_loss`` on that tensordict (the only gradient path into the
-       encoder); ``td_error`` per sample comes from it.
-    3. if ``n % actor_update_every == 0`` (updates 2, 4, ... by default): actor loss
-       ``loss.actor_loss`` on a copy with the embedding *detached* (SAC-AE) and the alpha loss.
-       Otherwise the actor half is not computed at all.
-    4. a finiteness check of every term (:class:`NonFiniteLossError` naming it), one backward of
-       the sum (the terms touch disjoint parameter sets: the actor loss sees detached critic
-       parameters and embedding, the alpha loss a detached log-prob), optional gradient clipping
-       per group, optimiser steps (critic always; actor and alpha on actor updates), then
-       ``target_updater.step()`` (Polyak, every update).
-
-    ``td_error`` is also written into the *input* batch under the loss' priority key (``"td_error"``),
-    so ``replay_buffer.update_tensordict_priority(batch)`` works directly after ``update(batch)``.
-
-    Args:
-        loss: a ``SACLoss`` (from :func:`make_sac_loss`, or :func:`make_naive_sac_loss` with
-            ``encoder=None`` for the re-encoding benchmark, or a state-only one).
-        critic_optimizer, actor_optimizer, alpha_optimizer: optimisers (see :func:`make_sac_optimizers`);
-            ``alpha_optimizer`` None when alpha is fixed.
-        target_updater: ``SoftUpdate`` on ``loss``.
-        encoder: TensorDictModule writing the embedding, or None when the loss' networks read the
-            observations themselves.
-        actor_update_every: actor/alpha update period (thesis: 2).
-        max_grad_norm: clip the critic and actor gradient norms to this (None: no clipping).
-        critic_params, actor_params: parameters to clip (default: the optimisers' params).
-    """
-
-    def __init__(
-        self,
-        loss: SACLoss,
-        *,
-        critic_optimizer: torch.optim.Optimizer,
-        actor_optimizer: torch.optim.Optimizer,
-        alpha_optimizer: torch.optim.Optimizer | None,
-        target_updater: SoftUpdate,
-        encoder: TensorDictModule | None = None,
-        actor_update_every: int = 2,
-        max_grad_norm: float | None = None,
-        critic_params: Sequence[torch.Tensor] | None = None,
-        actor_params: Sequence[torch.Tensor] | None = None,
-    ) -> None:
-        if int(actor_update_every) < 1:
-            raise ValueError(f"actor_update_every must be >= 1, got {actor_update_every}")
-        if max_grad_norm is not None and not max_grad_norm > 0:
-            raise ValueError(f"max_grad_norm must be > 0 or None, got {max_grad_norm}")
-        self.loss = loss
-        self.critic_optimizer = critic_optimizer
-        self.actor_optimizer = actor_optimizer
-        self.alpha_optimizer = alpha_optimizer
-        self.target_updater = target_updater
-        self.encoder = encoder
-        self.actor_update_every = int(actor_update_every)
-        self.max_grad_norm = max_grad_norm
-        self.critic_params = (
-            list(critic_params) if critic_params is not None else _opt_params(critic_optimizer)
-        )
-        self.actor_params = list(actor_params) if actor_params is not None else _opt_params(actor_optimizer)
-        self.num_updates = 0
-        self.embedding_key = encoder.out_keys[0] if encoder is not None else None
-
-    # ---------------------------------------------------------------- pieces
-    def encode(self, batch: TensorDictBase) -> TensorDictBase:
-        """Shallow copy of ``batch`` with ``embedding`` (grad) and ``("next", "embedding")`` (no grad)."""
-        td = batch.copy()
-        if self.encoder is None:
-            return td
-        self.encoder(td)
-        next_td = td.get("next")
-        with torch.no_grad():
-            self.encoder(next_td)
-        return td
-
-    def compute_losses(self, batch: TensorDictBase, *, actor: bool = True) -> dict[str, torch.Tensor]:
-        """Loss tensors (with graph) on ``batch`` at the current parameters; no optimiser step.
-
-        Keys: ``loss_qvalue``, ``td_error`` (``[B]``, detached) and, if ``actor``, ``loss_actor``,
-        ``loss_alpha``, ``alpha``, ``entropy``. Same values as ``SACLoss.forward`` on the
-        re-encoding composition, drawn in the same order (critic target first, then the actor).
-        """
-        loss = self.loss
-        td = self.encode(batch)
-        loss_q, meta_q = loss.qvalue_v2_loss(td)
-        out = {"loss_qvalue": loss_q, "td_error": meta_q["td_error"].detach()}
-        if actor:
-            # SAC-AE: the actor loss sees a detached embedding, so neither the actor nor the
-            # critic's input gradient inside the actor loss reaches the encoder.
-            td_actor = td.detach() if self.encoder is not None else td
-            loss_actor, meta_a = loss.actor_loss(td_actor)
-            log_prob = meta_a["log_prob"]
-            weights = loss._maybe_get_priority_weight(td)
-            loss_alpha = loss._reduce_loss(loss.alpha_loss(log_prob), tensordict=td, weights=weights)
-            out["loss_actor"] = loss_actor
-            out["loss_alpha"] = loss_alpha
-            out["alpha"] = loss.log_alpha.detach().exp()
-            out["entropy"] = -log_prob.mean()
-        return out
-
-    # ---------------------------------------------------------------- update
-    def update(self, batch: TensorDictBase) -> dict[str, object]:
-        """One gradient update; returns floats per loss term plus ``td_error`` (tensor ``[B]``)."""
-        n = self.num_updates + 1
-        do_actor = n % self.actor_update_every == 0
-        losses = self.compute_losses(batch, actor=do_actor)
-        terms = [k for k in ("loss_qvalue", "loss_actor", "loss_alpha") if k in losses]
-        self._check_finite({k: losses[k] for k in terms}, n)
-
-        optimizers = [self.critic_optimizer]
-        if do_actor:
-            optimizers += [self.actor_optimizer] + ([self.alpha_optimizer] if self.alpha_optimizer else [])
-        for opt in (self.critic_optimizer, self.actor_optimizer, self.alpha_optimizer):
-            if opt is not None:
-                opt.zero_grad(set_to_none=True)
-        total = sum(losses[k] for k in terms)
-        total.backward()
-        stats: dict[str, object] = {}
-        if self.max_grad_norm is not None:
-            groups = [("critic", self.critic_params)] + ([("actor", self.actor_params)] if do_actor else [])
-            norms = {
-                name: torch.nn.utils.clip_grad_norm_(params, self.max_grad_norm) for name, params in groups
-            }
-            self._check_finite({f"grad_norm_{k}": v for k, v in norms.items()}, n)
-            stats.update({f"grad_norm_{k}": float(v) for k, v in norms.items()})
-        for opt in optimizers:
-            opt.step()
-        self.target_updater.step()
-        self.num_updates = n
-
-        td_error = losses["td_error"]
-        batch.set(self.loss.tensor_keys.priority, td_error)
-        stats.update({k: float(v.detach()) for k, v in losses.items() if k != "td_error"})
-        stats["td_error"] = td_error
-        stats["actor_updated"] = do_actor
-        stats["num_updates"] = n
-        return stats
-
-    @staticmethod
-    def _check_finite(values: Mapping[str, torch.Tensor], n: int) -> None:
-        flags = torch.stack([torch.isfinite(v.detach()).all() for v in values.values()])
-        if bool(flags.all()):
-            return
-        bad = [k for k, ok in zip(values.keys(), flags.tolist()) if not ok]
-        detail = ", ".join(f"{k}={values[k].detach().flatten()[:4].tolist()}" for k in bad)
-        raise NonFiniteLossError(
-            f"non-finite SAC term(s) {bad} at update {n}: {detail}. No parameter was changed by this "
-            "update (unless a gradient norm is named: then the loss was finite but its gradient was not)."
-        )
-
-    def state_dict(self) -> dict[str, object]:
-        return {
-            "num_updates": self.num_updates,
-            "critic_optimizer": self.critic_optimizer.state_dict(),
-            "actor_optimizer": self.actor_optimizer.state_dict(),
-            "alpha_optimizer": None if self.alpha_optimizer is None else self.alpha_optimizer.state_dict(),
-        }
-
-    def load_state_dict(self, state: Mapping[str, object]) -> None:
-        self.num_updates = int(state["num_updates"])
-        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
-        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
-        if self.alpha_optimizer is not None and state.get("alpha_optimizer") is not None:
-            self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
-
-
-def _opt_params(opt: torch.optim.Optimizer) -> list[torch.Tensor]:
-    return [p for g in opt.param_groups for p in g["params"]]
-
-
 def make_sac_updater(
     modules: SACModules,
     *,
@@ -698,8 +493,9 @@ def make_sac_updater(
     alpha_betas: Sequence[float] = (0.5, 0.999),
     actor_update_every: int = 2,
     max_grad_norm: float | None = None,
-) -> SACUpdater:
-    """Loss + TD(0) estimator + ``SoftUpdate(tau)`` + Adam optimisers + :class:`SACUpdater`.
+) -> OffPolicyUpdater:
+    """Loss + TD(0) estimator + ``SoftUpdate(tau)`` + Adam optimisers + the :class:`OffPolicyUpdater` (no
+    objectives: SAC is the core with nothing plugged in; the critic optimizer also steps the encoder).
 
     ``naive=True`` builds the re-encoding composition (:func:`make_naive_sac_loss`) with the same
     schedule, for benchmarks only: its encoder also receives actor-loss gradients.
@@ -715,15 +511,14 @@ def make_sac_updater(
     target_updater = SoftUpdate(loss, tau=float(tau))
     encoder_net = modules.encoder
     opts = make_sac_optimizers(loss, encoder=encoder_net, lr=lr, alpha_lr=alpha_lr, alpha_betas=alpha_betas)
-    return SACUpdater(
+    representation = None if naive or modules.encoder is None else TransitionRepresentation(modules.encoder)
+    return OffPolicyUpdater(
         loss,
         critic_optimizer=opts.critic,
         actor_optimizer=opts.actor,
         alpha_optimizer=opts.alpha,
         target_updater=target_updater,
-        encoder=None if naive else modules.encoder,
+        representation=representation,
         actor_update_every=actor_update_every,
         max_grad_norm=max_grad_norm,
-        critic_params=opts.critic_params,
-        actor_params=opts.actor_params,
     )

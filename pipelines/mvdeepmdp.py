@@ -27,8 +27,8 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
-from peginsert.components.elbo_loss import MVDeepMDPUpdater
 from peginsert.components.mvdeepmdp import MVDeepMDP
+from peginsert.components.offpolicy_update import OffPolicyUpdater
 from peginsert.components.transforms import StateGrouping
 from peginsert.pipelines.checkpoint import load_checkpoint
 from peginsert.pipelines.collection import make_collector
@@ -65,7 +65,7 @@ def make_env_factory(cfg: DictConfig, *, seed: int | None = None):
 
 
 # --- model + updater ----------------------------------------------------------------------------------
-def build_agent(cfg: DictConfig, observation_spec, action_spec) -> tuple[MVDeepMDP, MVDeepMDPUpdater]:
+def build_agent(cfg: DictConfig, observation_spec, action_spec) -> tuple[MVDeepMDP, OffPolicyUpdater]:
     """The MVDeepMDP (model + fusion + ablation groups) and its updater (loss + ablation groups)."""
     ablation = cfg.get("ablation") or {}
     no_joint_gpoe = bool(ablation.get("no_joint_gpoe", False))
@@ -77,13 +77,14 @@ def build_agent(cfg: DictConfig, observation_spec, action_spec) -> tuple[MVDeepM
     model = instantiate(model_cfg)(observation_spec, action_spec, fusion=fusion,
                                    joint_transition="feedforward" if no_joint_gpoe else "fusion")
     updater = instantiate(cfg.loss)(model, action_spec, no_reward=bool(ablation.get("no_reward", False)),
-                                    no_views=bool(ablation.get("no_views", False)), no_joint_gpoe=no_joint_gpoe)
+                                    no_views=bool(ablation.get("no_views", False)), no_joint_gpoe=no_joint_gpoe,
+                                    detach_next_posterior=bool(ablation.get("detach_next_posterior", False)))
     return model, updater
 
 
-def checkpointed_modules(model: MVDeepMDP, updater: MVDeepMDPUpdater) -> dict[str, nn.Module]:
+def checkpointed_modules(model: MVDeepMDP, updater: OffPolicyUpdater) -> dict[str, nn.Module]:
     """What a checkpoint holds: the representation and the SAC loss (actor, critics, targets, alpha)."""
-    return {"model": model, "sac": updater.sac_loss}
+    return {"model": model, "sac": updater.loss}
 
 
 # --- pipeline -----------------------------------------------------------------------------------------

@@ -2,7 +2,7 @@
 
 :func:`measure_mvdeepmdp_update_time` builds the thesis model (two cameras + pose/twist/wrench,
 gPoE, 128-d latent) on synthetic batches with the env's keys/dtypes (uint8 HWC frames), times
-``updates`` calls of :meth:`~peginsert.components.elbo_loss.MVDeepMDPUpdater.update` after ``warmup``
+``updates`` calls of :meth:`~peginsert.components.offpolicy_update.OffPolicyUpdater.update` after ``warmup``
 untimed ones, and, with ``compare_sac=True``, the encode-once pixel SAC update of
 :mod:`peginsert.components.sac` on the same batches. The benchmark script can report
 ``mvdeepmdp_pixels_updates_per_s`` from the returned dict::

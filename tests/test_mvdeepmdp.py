@@ -13,11 +13,13 @@ from peginsert.components.encoders import GaussianHead
 from peginsert.components.fusion import GPoE
 from peginsert.components.mvdeepmdp import (
     MVDeepMDP,
+    MVDeepMDPRepresentation,
     diag_gaussian_kl,
     gaussian_nll,
     make_mvdeepmdp,
     read_latent_state,
 )
+from peginsert.components.offpolicy_update import TransitionRepresentation
 
 IMAGE_KEYS = ("camera_0", "camera_1")
 STATE_KEYS = ("pose", "twist", "wrench")
@@ -63,6 +65,11 @@ def _batch(n=B, image_keys=IMAGE_KEYS, seed=1) -> TensorDict:
     nxt["terminated"] = nxt["done"].clone()
     td["next"] = nxt
     return td
+
+
+def _represent(model, td, next_grad=True):
+    """The representation pass the updater runs before the ELBO (obs and next obs, with graph)."""
+    return TransitionRepresentation(MVDeepMDPRepresentation(model), next_grad=next_grad)(td.copy())
 
 
 def _independent_kl(mq, sq, mp, sp):
@@ -111,7 +118,7 @@ def test_gaussian_nll_formula():
 def test_shapes_five_modalities():
     model = _model()
     loss = MVDeepMDPLoss(model)
-    td = loss.represent(_batch())
+    td = _represent(model, _batch())
     assert model.in_keys == list(MODS) and model.num_modalities == 5
     for prefix in ((), ("next",)):
         assert td.get((*prefix, "view_loc")).shape == (B, 5, D)
@@ -120,7 +127,7 @@ def test_shapes_five_modalities():
         assert td.get((*prefix, "z_views")).shape == (B, 5, D)
         assert td.get((*prefix, "joint_loc")).shape == (B, D)
         assert td.get((*prefix, "z_joint")).shape == (B, D)
-    assert td.get("z_joint").requires_grad and not td.get(("next", "z_joint")).requires_grad
+    assert td.get("z_joint").requires_grad and td.get(("next", "z_joint")).requires_grad  # full ELBO: both
     out = loss(td)
     assert set(out.keys()) == set(loss.out_keys)
     assert all(v.shape == () for v in out.values())
@@ -137,7 +144,7 @@ def test_terms_equal_independent_computation():
     model = _model()
     beta = 0.5
     loss = MVDeepMDPLoss(model, beta=beta)
-    td = loss.represent(_batch())
+    td = _represent(model, _batch())
     out = loss(td)
     a, r = td["action"], td["next", "reward"]
     s, sn = read_latent_state(td), read_latent_state(td["next"])
@@ -166,18 +173,26 @@ def test_terms_equal_independent_computation():
     torch.testing.assert_close(total.detach(), ref, **tol)
 
 
-def test_next_posterior_is_detached_prior_is_not():
+def test_next_posterior_graph_follows_the_objective():
+    """The thesis' ELBO differentiates both KL arguments: the updater's representation keeps the next step's
+    graph; the stop-gradient ablation drops it."""
     model = _model()
-    td = MVDeepMDPLoss(model).represent(_batch())
-    assert not td.get(("next", "view_loc")).requires_grad
-    assert td.get("view_loc").requires_grad
-    td_full = MVDeepMDPLoss(model, detach_next_posterior=False).represent(_batch())
-    assert td_full.get(("next", "view_loc")).requires_grad
+    _, act = _specs()
+    full = make_mvdeepmdp_updater(model, act, hidden=(32, 32)).represent(_batch())
+    assert full.get(("next", "view_loc")).requires_grad and full.get("view_loc").requires_grad
+    detached = make_mvdeepmdp_updater(model, act, hidden=(32, 32), detach_next_posterior=True).represent(_batch())
+    assert not detached.get(("next", "view_loc")).requires_grad and detached.get("view_loc").requires_grad
+
+
+def test_loss_reads_the_representation_keys_only():
+    model = _model()
+    with pytest.raises(KeyError, match="representation"):
+        MVDeepMDPLoss(model)(_batch())
 
 
 def test_gradients_reach_all_representation_parts():
     model = _model("gpoe")
-    out = MVDeepMDPLoss(model)(_batch())
+    out = MVDeepMDPLoss(model)(_represent(model, _batch()))
     MVDeepMDPLoss.total(out).backward()
     for key in MODS:
         assert _grad_norm(model.encoder.encoders[key]) > 0, key
@@ -200,7 +215,7 @@ def test_transition_fusion_has_its_own_weights():
 def test_no_views_drops_view_terms():
     model = _model("gpoe", joint_transition="feedforward")
     loss = MVDeepMDPLoss(model, no_views=True)
-    td = loss.represent(_batch())
+    td = _represent(model, _batch())
     out = loss(td)
     assert "loss_reward_views" not in out.keys() and "loss_dynamics_views" not in out.keys()
     assert set(_loss_terms(out)) == {"loss_reward_joint", "loss_dynamics_joint"}
@@ -210,7 +225,7 @@ def test_no_views_drops_view_terms():
     assert _grad_norm(model.joint_transition) > 0 and _grad_norm(model.fusion.weight_net) > 0
     # eq. 4.19 with the gPoE joint transition: unimodal transitions still feed the joint prior
     model = _model("gpoe")
-    out = MVDeepMDPLoss(model, no_views=True)(_batch())
+    out = MVDeepMDPLoss(model, no_views=True)(_represent(model, _batch()))
     assert set(_loss_terms(out)) == {"loss_reward_joint", "loss_dynamics_joint"}
     MVDeepMDPLoss.total(out).backward()
     assert _grad_norm(model.transition) > 0 and _grad_norm(model.transition_fusion) > 0
@@ -218,7 +233,7 @@ def test_no_views_drops_view_terms():
 
 def test_no_reward_has_no_reward_terms():
     model = _model()
-    out = MVDeepMDPLoss(model, no_reward=True)(_batch())
+    out = MVDeepMDPLoss(model, no_reward=True)(_represent(model, _batch()))
     assert set(_loss_terms(out)) == {"loss_dynamics_views", "loss_dynamics_joint"}
     MVDeepMDPLoss.total(out).backward()
     assert all(p.grad is None for p in model.reward_decoder.parameters())
@@ -229,7 +244,7 @@ def test_no_joint_gpoe_uses_feedforward_transition():
     assert model.transition_fusion is None and model.joint_transition is not None
     loss = MVDeepMDPLoss(model)
     assert loss.no_joint_gpoe
-    td = loss.represent(_batch())
+    td = _represent(model, _batch())
     out = loss(td)
     s, sn = read_latent_state(td), read_latent_state(td["next"])
     with torch.no_grad():
@@ -247,7 +262,7 @@ def test_no_joint_gpoe_uses_feedforward_transition():
 def test_all_fusions(fusion):
     model = _model(fusion)
     loss = MVDeepMDPLoss(model)
-    td = loss.represent(_batch())
+    td = _represent(model, _batch())
     out = loss(td)
     assert set(out.keys()) == set(loss.out_keys)
     assert all(torch.isfinite(v).all() for v in out.values())
@@ -276,7 +291,8 @@ def test_all_fusions(fusion):
 
 @pytest.mark.parametrize("fusion", ("gpoe", "moe"))
 def test_feedforward_variant_runs_for(fusion):
-    out = MVDeepMDPLoss(_model(fusion, joint_transition="feedforward"))(_batch())
+    model = _model(fusion, joint_transition="feedforward")
+    out = MVDeepMDPLoss(model)(_represent(model, _batch()))
     assert all(torch.isfinite(v).all() for v in out.values())
 
 
@@ -296,7 +312,7 @@ def test_finite_for_extreme_stds(fusion, enc_std, trans_std):
     for m in model.modules():
         if isinstance(m, GaussianHead):
             m.register_forward_hook(force(enc_std if id(m) in encoder_heads else trans_std))
-    out = MVDeepMDPLoss(model)(_batch())
+    out = MVDeepMDPLoss(model)(_represent(model, _batch()))
     assert all(torch.isfinite(v).all() for v in out.values()), {k: float(v) for k, v in out.items()}
     MVDeepMDPLoss.total(out).backward()
     assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
@@ -341,12 +357,12 @@ def test_optimisation_on_linear_system_reduces_loss():
     def evaluate():
         torch.manual_seed(123)
         with torch.no_grad():
-            return float(MVDeepMDPLoss.total(loss(data)))
+            return float(MVDeepMDPLoss.total(loss(_represent(model, data))))
 
     before = evaluate()
     for _step in range(60):
         idx = torch.randint(n, (64,), generator=g)
-        out = loss(data[idx])
+        out = loss(_represent(model, data[idx]))
         opt.zero_grad()
         MVDeepMDPLoss.total(out).backward()
         opt.step()
@@ -400,7 +416,7 @@ def test_updater_options_moe_full_elbo_no_critic_grad():
     up = make_mvdeepmdp_updater(
         model, act, hidden=(32, 32), detach_next_posterior=False, critic_trains_representation=False
     )
-    assert up.elbo_loss.represent(_batch()).get(("next", "view_loc")).requires_grad
+    assert up.represent(_batch()).get(("next", "view_loc")).requires_grad
     for i in range(2):
         stats = up.update(_batch(seed=20 + i))
     assert math.isfinite(stats["loss_dynamics_joint"]) and math.isfinite(stats["loss_actor"])

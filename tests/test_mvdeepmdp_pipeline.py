@@ -75,7 +75,7 @@ def test_every_choice_builds_and_updates(base_env, group, choice):
     assert type(model.fusion).__name__ == {"gpoe": "GPoE", "poe": "PoE", "moe": "MoE", "naive": "NaiveMean"}[
         cfg.fusion.name]
     assert model.joint_transition_type == ("feedforward" if cfg.ablation.no_joint_gpoe else "fusion")
-    loss = updater.elbo_loss
+    loss = updater.objectives[0].loss
     assert (loss.no_reward, loss.no_views) == (cfg.ablation.no_reward, cfg.ablation.no_views)
     if cfg.ablation.no_reward:
         assert not any("reward" in k for k in loss.loss_keys)

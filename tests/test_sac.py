@@ -16,9 +16,9 @@ import torch
 from mock_insertion_env import MockInsertionEnv
 from tensordict import TensorDict
 
+from peginsert.components.offpolicy_update import OffPolicyUpdater, sac_alpha_loss
 from peginsert.components.sac import (
     NonFiniteLossError,
-    SACUpdater,
     TanhBoundedNormalParams,
     make_naive_sac_loss,
     make_sac_modules,
@@ -140,7 +140,8 @@ def test_encoder_called_exactly_twice_per_update(env, batch):
     assert not s1["actor_updated"] and calls == [BATCH, BATCH]  # obs, next obs
     calls.clear()
     s2 = up.update(batch)
-    assert s2["actor_updated"] and calls == [BATCH, BATCH]
+    # + the observation once more, without graph, for the actor on the updated encoder (Algorithm 7)
+    assert s2["actor_updated"] and calls == [BATCH, BATCH, BATCH]
 
 
 def test_naive_composition_re_encodes(env, batch):
@@ -152,11 +153,21 @@ def test_naive_composition_re_encodes(env, batch):
     assert len(calls) > 2  # actor(obs), actor(next), critics(obs), targets(next), critics in actor loss
 
 
+def _losses_at_current_parameters(up, batch):
+    """The SAC terms as the updater computes them (encode once, actor on features without graph)."""
+    td = up.represent(batch)
+    loss_q, meta_q = up.loss.qvalue_v2_loss(td)
+    loss_actor, meta_a = up.loss.actor_loss(td.detach())
+    return {"td": td, "loss_qvalue": loss_q, "td_error": meta_q["td_error"], "loss_actor": loss_actor,
+            "loss_alpha": sac_alpha_loss(up.loss, meta_a["log_prob"], td), "entropy": -meta_a["log_prob"].mean(),
+            "alpha": up.loss.log_alpha.detach().exp()}
+
+
 def test_encode_once_equals_naive_losses(env, batch):
     modules, up = _updater(env)
     naive = make_naive_sac_loss(modules)
     torch.manual_seed(123)
-    ours = up.compute_losses(batch, actor=True)
+    ours = _losses_at_current_parameters(up, batch)
     ref_td = batch.clone()
     torch.manual_seed(123)
     ref = naive(ref_td)
@@ -173,36 +184,30 @@ def _grads(loss, params):
     return torch.autograd.grad(loss, params, allow_unused=True, retain_graph=True)
 
 
-def test_actor_gradient_stops_at_encoder(env, batch):
+def test_critic_gradient_reaches_encoder_not_actor(env, batch):
     modules, up = _updater(env)
     enc = list(modules.encoder_net.parameters())
-    actor = up.actor_params
-    losses = up.compute_losses(batch, actor=True)
-    assert losses["loss_actor"].requires_grad
-    for term in ("loss_actor",):
-        assert all(g is None or not g.any() for g in _grads(losses[term], enc)), term
-        assert any(g is not None and g.abs().sum() > 0 for g in _grads(losses[term], actor))
-    assert not losses["loss_alpha"].requires_grad or all(
-        g is None for g in _grads(losses["loss_alpha"], enc + actor)
-    )
+    actor = list(modules.actor.parameters())
+    losses = _losses_at_current_parameters(up, batch)
     critic_enc = _grads(losses["loss_qvalue"], enc)
     assert sum(int(g is not None and g.abs().sum() > 0) for g in critic_enc) > len(enc) // 2
     # the critic loss does not train the actor (next actions are drawn under no_grad)
     assert all(g is None for g in _grads(losses["loss_qvalue"], actor))
+    assert any(g is not None and g.abs().sum() > 0 for g in _grads(losses["loss_actor"], actor))
 
 
-def test_encoder_grads_after_update_come_from_critic_only(env, batch):
-    """After a full actor update, the encoder's .grad equals the critic loss' gradient alone."""
+def test_encoder_moves_by_the_critic_step_only(env, batch):
+    """SAC-AE: with the critic's step disabled, a full actor update leaves the encoder untouched, and the
+    encoder's .grad equals the critic loss' gradient alone."""
     modules, up = _updater(env)
     enc = list(modules.encoder_net.parameters())
     up.update(batch)  # update 1: critic only
     before = [p.detach().clone() for p in enc]
     torch.manual_seed(7)
-    ref = up.compute_losses(batch, actor=True)
-    expected = _grads(ref["loss_qvalue"], enc)
+    expected = _grads(_losses_at_current_parameters(up, batch)["loss_qvalue"], enc)
     torch.manual_seed(7)
     up.critic_optimizer.step = lambda *a, **k: None  # keep the parameters to compare the grads
-    up.update(batch)  # update 2: critic + actor + alpha, one backward of the sum
+    assert up.update(batch)["actor_updated"]  # update 2: critic, actor, alpha
     assert _same(before, [p.detach() for p in enc])
     for p, g in zip(enc, expected, strict=True):
         torch.testing.assert_close(p.grad, torch.zeros_like(p) if g is None else g, rtol=1e-5, atol=1e-7)
@@ -270,9 +275,21 @@ def test_non_finite_actor_term_is_named(env, batch, monkeypatch):
 
 def test_gradient_clipping(env, batch):
     _, up = _updater(env, max_grad_norm=1e-3)
+    stepped = {}  # the gradient norm each optimizer steps with
+
+    def recorder(name):
+        def hook(optimizer, args, kwargs):
+            grads = [p.grad for g in optimizer.param_groups for p in g["params"] if p.grad is not None]
+            stepped[name] = float(torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads])))
+        return hook
+
+    up.critic_optimizer.register_step_pre_hook(recorder("critic"))
+    up.actor_optimizer.register_step_pre_hook(recorder("actor"))
     up.update(batch)
     stats = up.update(batch)
-    assert stats["grad_norm_critic"] > 0 and stats["grad_norm_actor"] >= 0
+    for name in ("critic", "actor"):
+        assert stats[f"grad_norm_{name}"] > 1e-3  # the norm before clipping is reported
+        assert stepped[name] == pytest.approx(1e-3, rel=1e-4)  # the optimizer stepped the clipped gradient
 
 
 def test_determinism_20_updates(env, batch):
@@ -293,13 +310,19 @@ def test_prioritized_replay_roundtrip(env, batch):
 
     _, up = _updater(env)
     rb = TensorDictPrioritizedReplayBuffer(
-        alpha=0.6, beta=0.4, storage=LazyTensorStorage(32), batch_size=BATCH, priority_key="td_error"
+        alpha=1.0, beta=0.4, storage=LazyTensorStorage(32), batch_size=BATCH, priority_key="td_error"
     )
     rb.extend(batch)
     sample = rb.sample()
-    assert isinstance(up, SACUpdater)
-    up.update(sample)  # priority weights present: SACLoss weights the losses with them
+    assert isinstance(up, OffPolicyUpdater) and "priority_weight" in sample.keys()
+    stats = up.update(sample)  # SACLoss weights the losses with the importance weights
+    assert torch.equal(sample["td_error"], stats["td_error"]) and (stats["td_error"] >= 0).all()
+    # the written td_error drives what is sampled next: one transition with a huge error dominates
+    favourite = sample["index"][0]
+    sample["td_error"] = torch.where(sample["index"] == favourite, 1e3, 1e-6)  # a sample may repeat an index
     rb.update_tensordict_priority(sample)
+    drawn = torch.cat([rb.sample()["index"] for _ in range(20)])
+    assert (drawn == favourite).float().mean() > 0.9
 
 
 # ------------------------------------------------------------------------------------------ bench

@@ -3,3 +3,4 @@ name: no_joint_gpoe
 no_reward: false
 no_views: false
 no_joint_gpoe: true
+detach_next_posterior: false

@@ -3,3 +3,4 @@ name: no_reward
 no_reward: true
 no_views: false
 no_joint_gpoe: false
+detach_next_posterior: false

@@ -3,3 +3,4 @@ name: no_views
 no_reward: false
 no_views: true
 no_joint_gpoe: false
+detach_next_posterior: false

@@ -3,3 +3,4 @@ name: none
 no_reward: false
 no_views: false
 no_joint_gpoe: false
+detach_next_posterior: false

@@ -1,12 +1,12 @@
 # Thesis §4.1.4 / Table A.2 / Algorithm 7: negative ELBO (eq. 4.12-4.14, beta 1) on Phi with
 # AdamW(3e-4, wd 0.01), SAC on z_joint (Adam 3e-4; temperature betas 0.5, 0.999; gamma 0.95,
 # tau 0.01, initial temperature 0.01, target entropy -dim(A)/2, actor every 2nd update).
-# The ablation switches (no_reward, no_views, no_joint_gpoe) come from the `ablation` group.
+# The ablation switches (no_reward, no_views, no_joint_gpoe, detach_next_posterior) come from the
+# `ablation` group; the ELBO differentiates both arguments of its KLs unless ablation=stop_gradient.
 _target_: peginsert.components.elbo_loss.make_mvdeepmdp_updater
 _partial_: true            # called with the model and the env's action spec
 z_key: z_joint
 beta: 1.0
-detach_next_posterior: true
 lr: 3.0e-4
 weight_decay: 0.01
 sac_lr: 3.0e-4

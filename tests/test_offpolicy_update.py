@@ -1,0 +1,213 @@
+"""The off-policy core (components/offpolicy_update.py): Algorithm 7's order, equivalence with the two
+updaters it replaced, the one private TorchRL call, and its errors."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from mock_insertion_env import MockInsertionEnv
+from test_mvdeepmdp import _batch as mvdeepmdp_batch
+from test_mvdeepmdp import _model as mvdeepmdp_model
+from test_mvdeepmdp import _specs as mvdeepmdp_specs
+
+from peginsert.components.elbo_loss import make_mvdeepmdp_updater
+from peginsert.components.offpolicy_update import NonFiniteLossError, sac_alpha_loss
+from peginsert.components.sac import make_sac_modules, make_sac_updater
+
+pytestmark = pytest.mark.filterwarnings("ignore:No target network updater:UserWarning")
+
+SMALL = dict(image_channels=(4, 4, 4, 4), image_out=16, state_out=8, hidden=(32, 32))
+
+# Fingerprints [sum, L2 norm, projection on a fixed random vector] of the parameters after update 1 (critic
+# only) of the updaters before the refactor, SACUpdater and MVDeepMDPUpdater at commit 1b02e2d (same seeds,
+# same batches as below; log_std_mapping "tanh" was then the SAC default, the stop-gradient the ELBO's).
+GOLDEN = {
+    "sac_pixels": {"critic": [4.081242447267869, 6.660357829939736, -0.3669130289344027],
+                   "target": [4.10322016138889, 6.660635367364298, -0.36339034627160416],
+                   "actor": [-5.7320266757233185, 4.881549965740447, -4.693555471162401],
+                   "encoder": [87.3089915260498, 11.039303025822813, 13.666996288281648],
+                   "loss_qvalue": 1.8587710857391357},
+    "sac_state": {"critic": [-8.742197880674212, 6.614952147094238, 5.913422998021849],
+                  "target": [-8.684596810744551, 6.6149127572895186, 5.907859880108986],
+                  "actor": [-0.8065299537411192, 5.057301863050362, 7.886058260557109],
+                  "loss_qvalue": 27.908769607543945},
+    "mvdeepmdp": {"critic": [-9.569376813269628, 6.6759318349109655, 4.179439569710306],
+                  "model": [839.0841964145657, 35.57891568634578, 68.08350232420582],
+                  "loss_qvalue": 34.89964294433594, "elbo": -406.8747253417969},
+}
+
+
+def _fingerprint(tensors) -> list[float]:
+    v = torch.cat([t.detach().reshape(-1).double() for t in tensors])
+    r = torch.randn(v.numel(), generator=torch.Generator().manual_seed(123), dtype=torch.float64)
+    return [float(v.sum()), float(v.norm()), float(v @ r)]
+
+
+@pytest.fixture(scope="module")
+def env():
+    return MockInsertionEnv(image_shape=(16, 16), max_steps=100, seed=0)
+
+
+@pytest.fixture(scope="module")
+def sac_batch(env):
+    torch.manual_seed(0)
+    td = env.rollout(8, break_when_any_done=False)
+    td.set(("next", "reward"), torch.randn(8, 1))
+    return td
+
+
+def _sac(env, pixels=True, **kw):
+    torch.manual_seed(0)
+    extra = {} if pixels else dict(image_keys=(), use_encoder=False)
+    modules = make_sac_modules(env.observation_spec, env.action_spec, log_std_mapping="tanh", **SMALL, **extra)
+    return modules, make_sac_updater(modules, **kw)
+
+
+# ------------------------------------------------------------------------------------------ equivalence
+
+
+@pytest.mark.parametrize("pixels", [True, False], ids=["pixels", "state"])
+def test_critic_update_equals_the_old_sac_updater(env, sac_batch, pixels):
+    """Update 1 is critic-only in both schedules: the new core reproduces the old SACUpdater bitwise.
+    Intended differences from update 2 on (Algorithm 7): the actor steps after the critic, on the updated
+    critic and on the observation re-encoded by the updated encoder; each step has its own backward."""
+    modules, up = _sac(env, pixels)
+    torch.manual_seed(4)
+    stats = up.update(sac_batch.clone())
+    golden = GOLDEN["sac_pixels" if pixels else "sac_state"]
+    assert _fingerprint(up.loss.qvalue_network_params.values(True, True)) == golden["critic"]
+    assert _fingerprint(up.loss.target_qvalue_network_params.values(True, True)) == golden["target"]
+    assert _fingerprint(up.loss.actor_network_params.values(True, True)) == golden["actor"]
+    if pixels:
+        assert _fingerprint(modules.encoder.parameters()) == golden["encoder"]
+    assert stats["loss_qvalue"] == golden["loss_qvalue"]
+
+
+def test_mvdeepmdp_update_equals_the_old_updater_with_the_stop_gradient():
+    """With the old default (stop-gradient) the first update matches MVDeepMDPUpdater: the critic bitwise;
+    Phi to float rounding, since the critic's and the ELBO's gradients now accumulate in two backward passes."""
+    model = mvdeepmdp_model("gpoe")
+    up = make_mvdeepmdp_updater(model, mvdeepmdp_specs()[1], hidden=(32, 32), detach_next_posterior=True)
+    torch.manual_seed(4)
+    stats = up.update(mvdeepmdp_batch(seed=10))
+    golden = GOLDEN["mvdeepmdp"]
+    assert _fingerprint(up.loss.qvalue_network_params.values(True, True)) == golden["critic"]
+    torch.testing.assert_close(torch.tensor(_fingerprint(model.parameters())), torch.tensor(golden["model"]),
+                               rtol=1e-8, atol=0)
+    assert (stats["loss_qvalue"], stats["elbo"]) == (golden["loss_qvalue"], golden["elbo"])
+
+
+# ------------------------------------------------------------------------------------------ Algorithm 7 order
+
+
+def _record_steps(up, groups):
+    """Hooks on every optimizer and on the target update: (step name, parameter groups it moved)."""
+    log = []
+
+    def snapshot():
+        return {name: [p.detach().clone() for p in params] for name, params in groups.items()}
+
+    def moved(before):
+        return sorted(n for n, params in groups.items()
+                      if any(not torch.equal(b, p.detach()) for b, p in zip(before[n], params)))
+
+    for name, opt in up.optimizers.items():
+        state = {}
+        opt.register_step_pre_hook(lambda *a, state=state: state.update(before=snapshot()))
+        opt.register_step_post_hook(lambda *a, name=name, state=state: log.append((name, moved(state["before"]))))
+    target_step = up.target_updater.step
+
+    def recorded_target_step():
+        before = snapshot()
+        target_step()
+        log.append(("target", moved(before)))
+
+    up.target_updater.step = recorded_target_step
+    return log
+
+
+def test_mvdeepmdp_steps_follow_algorithm_7():
+    model = mvdeepmdp_model("gpoe")
+    up = make_mvdeepmdp_updater(model, mvdeepmdp_specs()[1], hidden=(32, 32))
+    sac = up.loss
+    groups = {"critic": list(sac.qvalue_network_params.values(True, True)),
+              "target": list(sac.target_qvalue_network_params.values(True, True)),
+              "actor": list(sac.actor_network_params.values(True, True)),
+              "alpha": [sac.log_alpha],
+              "encoders": list(model.encoder.parameters()),
+              "fusion": list(model.fusion.parameters()),
+              "transitions": list(model.transition.parameters()),
+              "reward": list(model.reward_decoder.parameters())}
+    log = _record_steps(up, groups)
+    up.update(mvdeepmdp_batch(seed=10))  # update 1: no actor step
+    up.update(mvdeepmdp_batch(seed=11))
+    model_parts = ["encoders", "fusion", "reward", "transitions"]
+    assert log == [("critic", ["critic"]), ("representation", model_parts), ("target", ["target"]),  # line 12, 13, 16
+                   ("critic", ["critic"]), ("representation", model_parts),
+                   ("actor", ["actor"]), ("alpha", ["alpha"]), ("target", ["target"])]  # lines 14, 15, 16
+
+
+def test_sac_steps_follow_algorithm_7_and_the_actor_sees_the_updated_encoder(env, sac_batch):
+    modules, up = _sac(env)
+    sac = up.loss
+    groups = {"critic": list(sac.qvalue_network_params.values(True, True)),
+              "encoder": list(modules.encoder.parameters()),
+              "actor": list(sac.actor_network_params.values(True, True)), "alpha": [sac.log_alpha]}
+    log = _record_steps(up, groups)
+    seen = []
+    modules.actor.module[0].module.register_forward_hook(lambda mod, args, out: seen.append(args[0].detach().clone()))
+    up.update(sac_batch.clone())
+    before = modules.encoder(sac_batch.clone())["embedding"].detach()
+    log.clear()
+    seen.clear()
+    up.update(sac_batch.clone())
+    assert log == [("critic", ["critic", "encoder"]), ("actor", ["actor"]), ("alpha", ["alpha"]),
+                   ("target", [])]  # the encoder is in the critic's optimizer (SAC-AE); targets: critics only
+    with torch.no_grad():
+        after = modules.encoder(sac_batch.clone())["embedding"]
+    actor_input = seen[-1]  # calls: the critic target on next obs, then the actor loss on obs
+    assert torch.equal(actor_input, after) and not torch.equal(actor_input, before)
+
+
+# ------------------------------------------------------------------------------------------ pieces
+
+
+def test_sac_alpha_loss_matches_sac_loss_forward(env, sac_batch):
+    """Guards the one private TorchRL use: an upgrade that changes _reduce_loss or the priority weights fails here."""
+    _, up = _sac(env, pixels=False)
+    td = sac_batch.clone()
+    td.set("priority_weight", torch.linspace(0.1, 2.0, td.shape[0]))
+    torch.manual_seed(5)
+    reference = up.loss(td.clone())
+    torch.manual_seed(5)
+    up.loss.qvalue_v2_loss(td.clone())  # the same random draws as forward: the critic target first
+    _, meta = up.loss.actor_loss(td.clone())
+    ours = sac_alpha_loss(up.loss, meta["log_prob"], td)
+    torch.testing.assert_close(ours, reference["loss_alpha"])
+    unweighted = sac_alpha_loss(up.loss, meta["log_prob"], td.exclude("priority_weight"))
+    assert not torch.allclose(ours, unweighted)
+
+
+def test_non_finite_model_term_names_the_applied_steps():
+    model = mvdeepmdp_model("gpoe")
+    up = make_mvdeepmdp_updater(model, mvdeepmdp_specs()[1], hidden=(32, 32))
+    model.reward_decoder.register_forward_hook(lambda mod, args, out: out * float("nan"))  # the ELBO only
+    phi = [p.detach().clone() for p in model.parameters()]
+    with pytest.raises(NonFiniteLossError, match=r"loss_reward.*Steps already applied in this update: \['critic'\]"):
+        up.update(mvdeepmdp_batch(seed=10))
+    assert all(torch.equal(a, b.detach()) for a, b in zip(phi, model.parameters()))  # the model step did not run
+
+
+def test_state_dict_round_trip_and_missing_optimizer_is_named():
+    model = mvdeepmdp_model("gpoe")
+    up = make_mvdeepmdp_updater(model, mvdeepmdp_specs()[1], hidden=(32, 32))
+    up.update(mvdeepmdp_batch(seed=10))
+    state = up.state_dict()
+    assert sorted(state) == ["actor_optimizer", "alpha_optimizer", "critic_optimizer", "num_updates",
+                             "representation_optimizer"]
+    other = make_mvdeepmdp_updater(mvdeepmdp_model("gpoe"), mvdeepmdp_specs()[1], hidden=(32, 32))
+    other.load_state_dict(state)
+    assert other.num_updates == 1 and other.representation_optimizer.state_dict()["state"].keys() == \
+        up.representation_optimizer.state_dict()["state"].keys()
+    with pytest.raises(KeyError, match="representation_optimizer"):
+        other.load_state_dict({k: v for k, v in state.items() if k != "representation_optimizer"})
