@@ -44,7 +44,8 @@ EXPERIMENT := $(PY) scripts/run_experiment.py
 CPU_SEED_JOBS ?= 3
 BASELINE_METHODS := straight_down random_search spiral_search pose_servo
 .PHONY: results-baselines-thesis results-baselines-realistic results-sac-state-thesis results-sac-state-realistic \
-	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-ch3-figures readme
+	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-ch3-figures readme \
+	results-mvdeepmdp-gpoe-thesis results-mvdeepmdp-moe-thesis
 
 results-baselines-thesis: setup
 	$(EXPERIMENT) baselines_thesis --methods $(BASELINE_METHODS) -- uncertainty=thesis eval.trials=100
@@ -58,6 +59,12 @@ results-sac-cpu-thesis: setup
 	$(EXPERIMENT) sac_cpu_thesis --seeds 0 1 2 --jobs $(CPU_SEED_JOBS) -- pipeline=sac_cpu uncertainty=thesis
 results-sac-cpu-realistic: setup
 	$(EXPERIMENT) sac_cpu_realistic --seeds 0 1 2 --jobs $(CPU_SEED_JOBS) -- pipeline=sac_cpu uncertainty=realistic
+# Issue 9: MVDeepMDP retrained with the thesis-faithful ELBO (no stop-gradient, Algorithm 7 order), and MoE
+# after its train/eval input fix; thesis cell, part1/pcb1, one seed each.
+results-mvdeepmdp-gpoe-thesis: setup
+	$(EXPERIMENT) mvdeepmdp_gpoe_thesis --seeds 0 --jobs 1 -- pipeline=mvdeepmdp_cpu fusion=gpoe uncertainty=thesis
+results-mvdeepmdp-moe-thesis: setup
+	$(EXPERIMENT) mvdeepmdp_moe_thesis --seeds 0 --jobs 1 -- pipeline=mvdeepmdp_cpu fusion=moe uncertainty=thesis
 results-camera-resolution: setup
 	$(PY) scripts/camera_resolution.py --out results/camera_resolution
 readme: setup
