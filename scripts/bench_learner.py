@@ -5,6 +5,9 @@ Measures (each one function registered in ``MEASUREMENTS``; add e.g.
 
 * ``sac_state_updates_per_s``        state-only SAC, pose/twist/wrench concatenated (18-d), no encoder
 * ``sac_pixels_updates_per_s``       two cameras + state, shared encoder, encode-once updater
+* ``sac_pixels_channels_last_updates_per_s`` / ``sac_pixels_compiled_updates_per_s``: the same update with
+  the encoder in channels_last memory format / compiled by ``torch.compile``; the JSON adds
+  ``channels_last_speedup`` and ``compiled_speedup`` against ``sac_pixels_updates_per_s``
 * ``sac_pixels_naive_updates_per_s`` same networks composed the plain TorchRL way (SACLoss
   re-encodes on every actor/critic call), same update schedule (actor every 2nd update)
 * ``mvdeepmdp_pixels_updates_per_s`` full MVDeepMDP update (gPoE, latent 128, same cameras/CNN/batch);
@@ -189,6 +192,25 @@ def bench_sac_pixels(ctx: BenchContext) -> float:
     return time_updates(ctx, make_sac_updater(_pixel_modules(ctx)).update)
 
 
+@measurement("sac_pixels_channels_last_updates_per_s")
+def bench_sac_pixels_channels_last(ctx: BenchContext) -> float:
+    """The encode-once update with the encoder's weights in channels_last memory format (the frames already
+    arrive channels-last: uint8 HWC permuted to CHW is an NHWC-strided view)."""
+    modules = _pixel_modules(ctx)
+    modules.encoder.to(memory_format=torch.channels_last)
+    return time_updates(ctx, make_sac_updater(modules).update)
+
+
+@measurement("sac_pixels_compiled_updates_per_s")
+def bench_sac_pixels_compiled(ctx: BenchContext) -> float:
+    """The encode-once update with the encoder compiled by torch.compile (inductor; C++ codegen on CPU).
+    The SAC heads run inside SACLoss' vmap over the critic parameters and stay eager. Compilation
+    happens in the warm-up updates, which are not timed."""
+    modules = _pixel_modules(ctx)
+    modules.encoder.module = torch.compile(modules.encoder.module, dynamic=False)
+    return time_updates(ctx, make_sac_updater(modules).update)
+
+
 @measurement("sac_pixels_naive_updates_per_s")
 def bench_sac_pixels_naive(ctx: BenchContext) -> float:
     return time_updates(ctx, make_sac_updater(_pixel_modules(ctx), naive=True).update)
@@ -259,6 +281,9 @@ def main(argv=None) -> dict:
         print(f"# {key}: {result[key]:.3f} updates/s ({time.perf_counter() - t0:.1f} s)", flush=True)
     pix, naive = result.get("sac_pixels_updates_per_s"), result.get("sac_pixels_naive_updates_per_s")
     result["encode_once_speedup"] = round(pix / naive, 3) if pix and naive else None
+    for name in ("channels_last", "compiled"):  # what issue 9 asks to keep only at >= 1.3x
+        other = result.get(f"sac_pixels_{name}_updates_per_s")
+        result[f"{name}_speedup"] = round(other / pix, 3) if pix and other else None
     mv = result.get("mvdeepmdp_pixels_updates_per_s")
     # how many times longer an MVDeepMDP update takes than an encode-once pixel SAC update
     result["mvdeepmdp_vs_sac_time_ratio"] = round(pix / mv, 3) if pix and mv else None

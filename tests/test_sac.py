@@ -337,15 +337,14 @@ def test_bench_learner_smoke(capsys):
         spec.loader.exec_module(bench)
     finally:
         sys.modules.pop(spec.name, None)
-    argv = "--json --updates 1 --warmup 1 --batch 8 --image-size 16 --channels cpu --specs synthetic"
-    bench.main(argv.split())
+    argv = "--json --updates 1 --warmup 1 --batch 8 --image-size 16 --channels cpu --specs synthetic --only"
+    keys = ["sac_state_updates_per_s", "sac_pixels_updates_per_s", "sac_pixels_naive_updates_per_s",
+            "sac_pixels_channels_last_updates_per_s"]  # the compiled variant compiles for minutes: bench only
+    bench.main([*argv.split(), *keys])
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    for key in (
-        "sac_state_updates_per_s",
-        "sac_pixels_updates_per_s",
-        "sac_pixels_naive_updates_per_s",
-        "encode_once_speedup",
-    ):
+    for key in (*keys, "encode_once_speedup", "channels_last_speedup"):
         assert result[key] > 0, key
+    assert result["channels_last_speedup"] == round(
+        result["sac_pixels_channels_last_updates_per_s"] / result["sac_pixels_updates_per_s"], 3)
     assert result["channels"] == "cpu" and result["batch"] == 8 and result["image_size"] == 16
     assert {"threads", "device"} <= result.keys()
