@@ -11,7 +11,7 @@
   "concat", "concat_symlog"), a :class:`~torchrl.envs.transforms.Compose` of TorchRL's
   :class:`~torchrl.envs.transforms.CatTensors` and :class:`SymLog`, chosen from a mode table.
 
-Each transform overrides only ``_apply_transform`` (the per-tensor op) plus the spec hook, and
+The image transforms override only ``_apply_transform`` (the per-tensor op) plus the per-key spec hook, and
 ``_reset`` so that the reset observation is transformed too (as TorchRL's own ``ToTensorImage`` and
 ``Resize`` do). ``forward`` (replay buffers, models) and ``_call`` (env steps) come from
 :class:`~torchrl.envs.transforms.Transform`; the image transforms wrap them only to check the input
@@ -28,9 +28,8 @@ import torch.nn.functional as F
 from tensordict import TensorDictBase
 from tensordict.nn import dispatch
 from tensordict.utils import NestedKey
-from torchrl.data import Bounded, Composite, TensorSpec, Unbounded
-from torchrl.envs.transforms import CatTensors, Compose, ObservationTransform, Transform
-from torchrl.envs.transforms.utils import _set_missing_tolerance
+from torchrl.data import Bounded, Composite, TensorSpec
+from torchrl.envs.transforms import CatTensors, Compose, ObservationTransform, Transform, UnaryTransform
 
 __all__ = [
     "ImageDownsample",
@@ -70,24 +69,6 @@ def _as_key_list(keys: NestedKey | Sequence[NestedKey], what: str) -> list[Neste
     if not keys:
         raise ValueError(f"{what} must name at least one key.")
     return keys
-
-
-def _apply_to_composite_keyed(function):
-    """Like torchrl's ``_apply_to_composite`` but also passes the in_key (for error messages) and
-    writes nested out_keys through the Composite (so ``("next", "camera_0")`` works)."""
-
-    def new_fun(self, observation_spec: TensorSpec) -> TensorSpec:
-        if not isinstance(observation_spec, Composite):
-            return function(self, observation_spec, self.in_keys[0])
-        keys = set(observation_spec.keys(True, True))
-        for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
-            if in_key in keys:
-                observation_spec[out_key] = function(self, observation_spec[in_key].clone(), in_key)
-        return observation_spec
-
-    new_fun.__name__ = function.__name__
-    new_fun.__doc__ = function.__doc__
-    return new_fun
 
 
 class _KeyedObservationTransform(ObservationTransform):
@@ -130,9 +111,28 @@ class _KeyedObservationTransform(ObservationTransform):
         return super().forward(tensordict)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        with _set_missing_tolerance(self, True):
-            tensordict_reset = self._call(tensordict_reset)
-        return tensordict_reset
+        # a reset may lack some keys (e.g. the cameras of a state-only run): tolerate them, as TorchRL's
+        # image transforms do, through the public switch
+        previous = self.missing_tolerance
+        self.set_missing_tolerance(True)
+        try:
+            return self._call(tensordict_reset)
+        finally:
+            self.set_missing_tolerance(previous)
+
+    def transform_observation_spec(self, observation_spec: TensorSpec) -> TensorSpec:
+        """Each in_key's spec through :meth:`_transform_key_spec`, written at its out_key (nested keys such as
+        ``("next", "camera_0")`` included); keys absent from the spec are left alone."""
+        if not isinstance(observation_spec, Composite):
+            return self._transform_key_spec(observation_spec, self.in_keys[0])
+        keys = set(observation_spec.keys(True, True))
+        for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
+            if in_key in keys:
+                observation_spec[out_key] = self._transform_key_spec(observation_spec[in_key].clone(), in_key)
+        return observation_spec
+
+    def _transform_key_spec(self, spec: TensorSpec, key: NestedKey) -> TensorSpec:
+        raise NotImplementedError
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self._extra_repr()}in_keys={self.in_keys}, out_keys={self.out_keys})"
@@ -226,8 +226,7 @@ class ImageDownsample(_KeyedObservationTransform):
         x = x.round_().clamp_(0, 255).to(torch.uint8)
         return x.permute(0, 2, 3, 1).reshape(*batch, self.size, self.size, channels)
 
-    @_apply_to_composite_keyed
-    def transform_observation_spec(self, observation_spec: TensorSpec, key: NestedKey = None) -> TensorSpec:
+    def _transform_key_spec(self, observation_spec: TensorSpec, key: NestedKey) -> TensorSpec:
         shape = observation_spec.shape
         _check_uint8_image(type(self).__name__, key, observation_spec.dtype, shape)
         self._pooled_hw(key, shape[-3], shape[-2])
@@ -282,8 +281,7 @@ class PixelScale(_KeyedObservationTransform):
         offset = self.offset.to(device=x.device, dtype=self.dtype)
         return x / max_value - offset
 
-    @_apply_to_composite_keyed
-    def transform_observation_spec(self, observation_spec: TensorSpec, key: NestedKey = None) -> TensorSpec:
+    def _transform_key_spec(self, observation_spec: TensorSpec, key: NestedKey) -> TensorSpec:
         shape = observation_spec.shape
         _check_uint8_image(type(self).__name__, key, observation_spec.dtype, shape)
         return Bounded(
@@ -299,26 +297,22 @@ class PixelScale(_KeyedObservationTransform):
 
 
 # --------------------------------------------------------------------------- SymLog
-class SymLog(_KeyedObservationTransform):
-    """``y = sign(x) * log(1 + |x|)`` (thesis eq. 4.21) on the chosen keys; inverse: :func:`symexp`.
-
-    Output specs become :class:`~torchrl.data.Unbounded` float (the input float dtype is kept,
-    integer inputs become the default float dtype).
+class SymLog(UnaryTransform):
+    """``y = sign(x) * log(1 + |x|)`` (thesis eq. 4.21) on the chosen keys: TorchRL's ``UnaryTransform`` with
+    ``fn=symlog`` and ``inv_fn=symexp``; its specs (Unbounded float, integer inputs promoted) come from
+    UnaryTransform's own spec inference.
 
     Args:
         in_keys: keys to transform (e.g. ``["wrench"]`` or the concatenated ``["state"]``).
         out_keys: where to write the results; defaults to ``in_keys``.
     """
 
-    def _apply_transform(self, observation: torch.Tensor) -> torch.Tensor:
-        return symlog(observation)
-
-    @_apply_to_composite_keyed
-    def transform_observation_spec(self, observation_spec: TensorSpec, key: NestedKey = None) -> TensorSpec:
-        dtype = observation_spec.dtype
-        if dtype is None or not dtype.is_floating_point:
-            dtype = torch.get_default_dtype()
-        return Unbounded(shape=observation_spec.shape, dtype=dtype, device=observation_spec.device)
+    def __init__(self, in_keys: NestedKey | Sequence[NestedKey], out_keys=None):
+        in_keys = _as_key_list(in_keys, "SymLog: in_keys")
+        out_keys = list(in_keys) if out_keys is None else _as_key_list(out_keys, "SymLog: out_keys")
+        if len(out_keys) != len(in_keys):
+            raise ValueError(f"SymLog: in_keys and out_keys must have the same length, got {in_keys} and {out_keys}.")
+        super().__init__(in_keys=in_keys, out_keys=out_keys, fn=symlog, inv_fn=symexp)
 
 
 # --------------------------------------------------------------------------- StateGrouping
