@@ -112,8 +112,9 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     _, updater, loop, env_kwargs = build(cfg, run_dir)
-    policy = EvalPolicy(updater.policy, eval_transform(cfg, [make_state_transform(cfg, del_keys=False)]))
-    return run_and_report(cfg, run_dir, loop, policy, env_kwargs)
+    with loop:  # the actors run from here on: shut them down whatever raises before loop.run() does
+        policy = EvalPolicy(updater.policy, eval_transform(cfg, [make_state_transform(cfg, del_keys=False)]))
+        return run_and_report(cfg, run_dir, loop, policy, env_kwargs)
 
 def load_policy(cfg: DictConfig, checkpoint: str | Path, observation_spec=None, action_spec=None):
     """(EvalPolicy, model) of a trained run: rebuild from `cfg`, restore `checkpoint` (no RNG restore).

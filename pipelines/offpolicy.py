@@ -9,12 +9,24 @@
 
 The updater is anything with `update(batch) -> dict` that writes `td_error` into the batch and has
 `state_dict`/`load_state_dict` (optimizer states and update counter), e.g. `SACUpdater`.
+
+Lifetime: the loop owns the collector, whose actor processes start when it is built. `run()` (resume
+included) shuts them down on every way out: normal end, any exception, SIGTERM and Ctrl-C; `close()`
+and `with loop:` cover the time between building the loop and running it. SIGTERM / SIGINT during
+`run()` save a checkpoint at the next safe point (between batches or updates; at once while waiting
+for the actors), shut the actors down and raise `TrainingInterrupted`. A second signal stops at once
+without saving (the previous checkpoint stays intact: saves are atomic).
 """
 
 from __future__ import annotations
 
 import collections
+import contextlib
+import logging
+import signal
+import threading
 import time
+import warnings
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -23,9 +35,53 @@ from tqdm.auto import tqdm
 
 from peginsert.pipelines.checkpoint import load_checkpoint, save_checkpoint
 
+log = logging.getLogger(__name__)
+
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
 
 class NonFiniteActionError(FloatingPointError):
     pass
+
+
+class TrainingInterrupted(BaseException):
+    """SIGTERM or SIGINT (Ctrl-C) stopped `OffPolicyLoop.run()`; the actors are shut down.
+
+    A BaseException like KeyboardInterrupt, so that `except Exception` blocks between the signal and
+    the caller do not swallow it. `checkpoint`: the file to resume from (None if there is none),
+    `saved`: whether it was written on this interruption, `exit_code`: 128 + signal number.
+    """
+
+    def __init__(self, signum: int, *, checkpoint: Path | None = None, saved: bool = False,
+                 env_steps: int | None = None, detail: str = ""):
+        self.signum, self.checkpoint, self.saved, self.env_steps = int(signum), checkpoint, saved, env_steps
+        where = f" at env step {env_steps}" if env_steps is not None else ""
+        if saved:
+            state = f"checkpoint saved to {checkpoint}"
+        elif checkpoint is not None:
+            state = f"no checkpoint saved; the previous one, {checkpoint}, is intact"
+        else:
+            state = "no checkpoint saved"
+        super().__init__(f"{self.signal_name} stopped training{where}; {state}" + (f" ({detail})" if detail else ""))
+
+    @property
+    def signal_name(self) -> str:
+        try:
+            return signal.Signals(self.signum).name
+        except ValueError:
+            return f"signal {self.signum}"
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum
+
+
+class _Stop(BaseException):
+    """Internal: a stop signal acted on inside `run()`; `save`: the learner state is consistent."""
+
+    def __init__(self, signum: int, save: bool):
+        super().__init__(signum, save)
+        self.signum, self.save = signum, save
 
 
 class OffPolicyLoop:
@@ -36,7 +92,8 @@ class OffPolicyLoop:
                  updates_per_batch: int = 1, log_every_env_steps: int = 1000,
                  checkpoint_every_env_steps: int = 5000, save_buffer: bool = False, success_window: int = 50,
                  config: Mapping | None = None, progress: bool = True,
-                 on_log: Callable[[dict], None] | None = None):
+                 on_log: Callable[[dict], None] | None = None, shutdown_timeout_s: float = 10.0,
+                 failure_shutdown_timeout_s: float = 2.0):
         if updates_per_batch < 0 or total_env_steps < 1:
             raise ValueError(f"need updates_per_batch >= 0 and total_env_steps >= 1, got {updates_per_batch}, "
                              f"{total_env_steps}")
@@ -56,6 +113,14 @@ class OffPolicyLoop:
         self.counters = {"env_steps": 0, "updates": 0, "episodes": 0, "successes": 0, "wall_time_s": 0.0}
         self.recent_success = collections.deque(maxlen=success_window)
         self.history: list[dict] = []
+        self.shutdown_timeout_s = float(shutdown_timeout_s)
+        self.failure_shutdown_timeout_s = float(failure_shutdown_timeout_s)
+        self._closed = False
+        self._stop_signal: int | None = None  # set by the signal handler, acted on at the next safe point
+        self._stop_handled = False
+        self._interruptible = False  # waiting on the actors: a signal may interrupt at once
+        self._consistent = True  # False while a resume is half done: such a state must not be saved
+        self._saved_at: tuple | None = None
 
     # --- checkpoints --------------------------------------------------------------------------------
     @property
@@ -69,11 +134,14 @@ class OffPolicyLoop:
     def save(self) -> Path:
         counters = dict(self.counters, num_updates=int(getattr(self.updater, "num_updates", 0)))
         extra = {"recent_success": [float(x) for x in self.recent_success], "history": self.history}
-        return save_checkpoint(self.checkpoint_path, modules=self.modules, optimizers=self._optimizers(),
+        path = save_checkpoint(self.checkpoint_path, modules=self.modules, optimizers=self._optimizers(),
                                counters=counters, config=self.config,
                                replay_buffer=self.buffer if self.save_buffer else None, extra=extra)
+        self._saved_at = (counters["env_steps"], counters["num_updates"])
+        return path
 
     def resume(self, path: str | Path) -> None:
+        self._consistent = False
         state = load_checkpoint(path, modules=self.modules, optimizers=self._optimizers(),
                                 replay_buffer=self.buffer if self.save_buffer else None)
         counters = dict(state["counters"])
@@ -81,6 +149,105 @@ class OffPolicyLoop:
         self.counters.update(counters)
         self.recent_success.extend(state["extra"].get("recent_success", []))
         self.history = list(state["extra"].get("history", []))
+        self._consistent = True
+        log.info(f"resumed from {state['path']} at env step {self.counters['env_steps']}, "
+                 f"update {self.updater.num_updates}")
+
+    # --- lifetime ------------------------------------------------------------------------------------
+    def close(self, failed: bool = False) -> None:
+        """Shut the collector's actors down: idempotent, bounded, never raises (a failing shutdown must
+        not mask the error that got us here; leftover actors are killed). `failed`: on an error or a
+        signal, allow `failure_shutdown_timeout_s` only: an actor still starting up (imports, env build)
+        cannot answer the close request, and waiting for it would only delay the exit."""
+        if self._closed:
+            return
+        self._closed = True
+        timeout = min(self.shutdown_timeout_s, self.failure_shutdown_timeout_s) if failed else self.shutdown_timeout_s
+        try:
+            # torchrl: ask the actors to close, join, then terminate and kill within the timeout
+            self.collector.shutdown(timeout=timeout)
+        except Exception as err:
+            warnings.warn(f"shutting down {type(self.collector).__name__} failed ({type(err).__name__}: {err}); "
+                          "killing its actor processes", RuntimeWarning, stacklevel=2)
+        finally:
+            for proc in getattr(self.collector, "procs", None) or ():
+                try:
+                    if proc.is_alive():
+                        proc.kill()
+                        proc.join(1.0)
+                except (AttributeError, OSError, ValueError):  # already closed or reaped
+                    pass
+
+    def __enter__(self) -> OffPolicyLoop:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close(failed=exc_type is not None)
+
+    def _on_stop_signal(self, signum, frame) -> None:
+        if self._stop_handled:  # TrainingInterrupted is on its way out; the actors are being shut down
+            return
+        first = self._stop_signal is None
+        self._stop_signal = signum
+        if not first or self._interruptible:
+            # a second signal means "now"; while waiting on the actors no learner state is half-updated
+            raise _Stop(signum, save=first and self._consistent)
+
+    @contextlib.contextmanager
+    def _stop_signals_handled(self):
+        """SIGTERM/SIGINT handlers for the duration of `run()`; the previous ones are restored after.
+        Only in the main thread (Python's rule); an ignored signal (SIG_IGN) stays ignored."""
+        previous = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in STOP_SIGNALS:
+                current = signal.getsignal(sig)
+                if current is not None and current != signal.SIG_IGN:  # None: installed outside Python
+                    previous[sig] = signal.signal(sig, self._on_stop_signal)
+        try:
+            yield
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+    def _check_stop(self) -> None:
+        """A safe point: act on a signal received since the last one."""
+        if self._stop_signal is not None:
+            raise _Stop(self._stop_signal, save=self._consistent)
+
+    @contextlib.contextmanager
+    def _waiting_on_actors(self):
+        """A call into the collector, which changes no learner state: a stop signal interrupts it at once.
+        It may never return otherwise: torchrl waits forever for a batch or a weight-push ack from an actor
+        that is gone (e.g. Ctrl-C in a terminal reaches the whole process group, actors included)."""
+        self._interruptible = True
+        try:
+            self._check_stop()
+            yield
+        finally:
+            self._interruptible = False
+
+    def _check_actors(self) -> None:
+        for i, proc in enumerate(getattr(self.collector, "procs", None) or ()):
+            if not proc.is_alive():
+                raise RuntimeError(f"actor process {i} (pid {proc.pid}) exited with code {proc.exitcode} at env "
+                                   f"step {self.counters['env_steps']}; torchrl would wait for it forever")
+
+    def _interrupted(self, signum: int, save: bool) -> TrainingInterrupted:
+        saved, detail = False, ""
+        if save:
+            try:
+                if self._saved_at != (self.counters["env_steps"], int(getattr(self.updater, "num_updates", 0))) \
+                        or not self.checkpoint_path.exists():
+                    self.save()
+                saved = True
+            except _Stop:
+                detail = "a second signal interrupted the save"
+            except Exception as err:  # report, but still stop as asked
+                detail = f"saving failed: {type(err).__name__}: {err}"
+        self._stop_handled = True
+        checkpoint = self.checkpoint_path if saved or self.checkpoint_path.exists() else None
+        return TrainingInterrupted(signum, checkpoint=checkpoint, saved=saved, env_steps=self.counters["env_steps"],
+                                   detail=detail)
 
     # --- the loop ----------------------------------------------------------------------------------
     def _record_episodes(self, data) -> None:
@@ -94,15 +261,42 @@ class OffPolicyLoop:
     def success_rate(self) -> float:
         return sum(self.recent_success) / len(self.recent_success) if self.recent_success else 0.0
 
-    def run(self) -> dict:
+    def run(self, resume_from: str | Path | None = None) -> dict:
+        """Resume from `resume_from` (if given), collect and learn until `total_env_steps`, save a final
+        checkpoint; returns the counters and the success rate. The actors are shut down on return and on
+        every exception; SIGTERM/SIGINT raise `TrainingInterrupted` after saving (see the module doc)."""
+        if self._closed:
+            raise RuntimeError("this OffPolicyLoop is closed (its collector was shut down); build a new one")
+        self._stop_signal, self._stop_handled = None, False
+        failed = True
+        try:
+            with self._stop_signals_handled():
+                try:
+                    if resume_from is not None:
+                        self.resume(resume_from)
+                    self._train()
+                except _Stop as stop:
+                    raise self._interrupted(stop.signum, save=stop.save) from None
+                except KeyboardInterrupt:  # SIGINT without our handler (not the main thread, or ignored by us)
+                    raise self._interrupted(signal.SIGINT, save=self._consistent) from None
+            failed = False
+        finally:
+            self.close(failed=failed)
+        return dict(self.counters, success_rate=self.success_rate())
+
+    def _train(self) -> None:
         start, last_log, last_ckpt = time.time() - self.counters["wall_time_s"], self.counters["env_steps"], \
             self.counters["env_steps"]
-        bar = tqdm(total=self.total_env_steps, initial=self.counters["env_steps"], desc="train",
-                   disable=not self.progress, dynamic_ncols=True)
         update_time, session_updates, last_log_time = 0.0, 0, time.time()
         stats = collections.defaultdict(list)  # loss terms of the updates since the last log row
-        try:
-            for data in self.collector:
+        iterator = iter(self.collector)
+        with tqdm(total=self.total_env_steps, initial=self.counters["env_steps"], desc="train",
+                  disable=not self.progress, dynamic_ncols=True) as bar:
+            while True:
+                with self._waiting_on_actors():
+                    data = next(iterator, None)
+                if data is None:  # the collector's total_frames are done
+                    break
                 if not torch.isfinite(data.get("action")).all():
                     self.save()
                     raise NonFiniteActionError(f"the policy produced a non-finite action at env step "
@@ -114,11 +308,12 @@ class OffPolicyLoop:
                 if len(self.buffer) >= self.learning_starts:
                     t0 = time.time()
                     for _ in range(self.updates_per_batch):
+                        self._check_stop()
                         batch = self.buffer.sample()
                         try:
                             out = self.updater.update(batch)
-                        except FloatingPointError:
-                            self.save()
+                        except FloatingPointError as err:
+                            err.add_note(f"state saved to {self.save()} (at env step {self.counters['env_steps']})")
                             raise
                         for key, value in out.items():
                             if isinstance(value, float):
@@ -127,7 +322,9 @@ class OffPolicyLoop:
                         self.counters["updates"] += 1
                         session_updates += 1
                     update_time += time.time() - t0
-                self.collector.update_policy_weights_()
+                with self._waiting_on_actors():
+                    self._check_actors()
+                    self.collector.update_policy_weights_()
                 self.counters["wall_time_s"] = time.time() - start
                 bar.update(data.numel())
                 steps = self.counters["env_steps"]
@@ -154,8 +351,5 @@ class OffPolicyLoop:
                     last_ckpt = steps
                 if steps >= self.total_env_steps:
                     break
-        finally:
-            bar.close()
-            self.collector.shutdown()
         self.save()
-        return dict(self.counters, success_rate=self.success_rate())
+        self._check_stop()  # asked to stop during the last batch: exit non-zero (the state is saved)

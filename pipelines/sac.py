@@ -82,12 +82,14 @@ def final_evaluation(cfg: DictConfig, policy, env_kwargs: dict[str, Any], run_di
 
 
 def run_and_report(cfg: DictConfig, run_dir: Path, loop: OffPolicyLoop, policy, env_kwargs: dict[str, Any]) -> dict:
-    """Resume if asked, run the learner loop, evaluate `policy` on the test cases and write the report."""
+    """Resume if asked, run the learner loop, evaluate `policy` on the test cases and write the report.
+    The resume happens inside `loop.run()`, so a failing one shuts the actors down too."""
+    resume_from = None
     if cfg.resume:
         path = loop.checkpoint_path if cfg.resume == "auto" else Path(cfg.resume)
         if path.exists() or cfg.resume != "auto":
-            loop.resume(path)
-    summary = loop.run()
+            resume_from = path
+    summary = loop.run(resume_from=resume_from)
     (run_dir / "history.json").write_text(json.dumps(loop.history))
     rows = final_evaluation(cfg, policy, env_kwargs, run_dir) if cfg.eval.trials > 0 else []
     summary = {k: float(v) for k, v in summary.items()}
@@ -102,7 +104,8 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     modules, loop, env_kwargs = build(cfg, run_dir)
-    return run_and_report(cfg, run_dir, loop, EvalPolicy(modules.policy, eval_transform(cfg)), env_kwargs)
+    with loop:  # the actors run from here on: shut them down whatever raises before loop.run() does
+        return run_and_report(cfg, run_dir, loop, EvalPolicy(modules.policy, eval_transform(cfg)), env_kwargs)
 
 
 def load_policy(cfg: DictConfig, checkpoint: str | Path) -> EvalPolicy:
