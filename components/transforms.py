@@ -30,6 +30,7 @@ from tensordict.nn import dispatch
 from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Composite, TensorSpec
 from torchrl.envs.transforms import CatTensors, Compose, ObservationTransform, Transform, UnaryTransform
+from torchrl.envs.utils import make_composite_from_td
 
 __all__ = [
     "ImageDownsample",
@@ -313,6 +314,14 @@ class SymLog(UnaryTransform):
         if len(out_keys) != len(in_keys):
             raise ValueError(f"SymLog: in_keys and out_keys must have the same length, got {in_keys} and {out_keys}.")
         super().__init__(in_keys=in_keys, out_keys=out_keys, fn=symlog, inv_fn=symexp)
+
+    def transform_observation_spec(self, observation_spec: TensorSpec, test_output_spec=None) -> TensorSpec:
+        # UnaryTransform infers its specs from a pass on zeros that its env-level hook runs first; doing that
+        # pass here keeps the one-argument hook of every other transform (and Compose's) working.
+        if test_output_spec is None:
+            zeros = self.forward(observation_spec.zero())
+            test_output_spec = make_composite_from_td(zeros, unsqueeze_null_shapes=False)
+        return super().transform_observation_spec(observation_spec, test_output_spec)
 
 
 # --------------------------------------------------------------------------- StateGrouping

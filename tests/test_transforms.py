@@ -23,7 +23,14 @@ from mock_insertion_env import CAMERA_KEYS, STATE_KEYS, MockInsertionEnv
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
-from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorDictReplayBuffer
+from torchrl.data import (
+    Bounded,
+    Composite,
+    LazyTensorStorage,
+    ReplayBuffer,
+    TensorDictReplayBuffer,
+    Unbounded,
+)
 from torchrl.envs import CatTensors, Compose, SerialEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
@@ -443,6 +450,14 @@ class TestSymLog(TransformTestBase):
         assert symlog(torch.tensor([3])).dtype == torch.get_default_dtype()  # ints are promoted
         y = torch.linspace(-8, 8, 33, dtype=torch.float64)
         torch.testing.assert_close(symlog(symexp(y)), y)
+
+    def test_spec_hook_with_one_argument(self):
+        """As every transform's (and StateGrouping's Compose) hook: spec in, spec out."""
+        spec = Composite(wrench=Bounded(-5, 5, shape=(6,)), success=Bounded(0, 1, shape=(1,), dtype=torch.int64))
+        out = StateGrouping("concat_symlog", in_keys=["wrench"], out_key="state").transform_observation_spec(spec)
+        assert isinstance(out["state"], Unbounded) and out["state"].shape == (6,)
+        out = SymLog(in_keys=["success"]).transform_observation_spec(spec.clone())
+        assert out["success"].dtype == torch.get_default_dtype()
 
     def test_spec_unbounded_float(self):
         env = TransformedEnv(
