@@ -45,7 +45,7 @@ CPU_SEED_JOBS ?= 3
 BASELINE_METHODS := straight_down random_search spiral_search pose_servo
 .PHONY: results-baselines-thesis results-baselines-realistic results-sac-state-thesis results-sac-state-realistic \
 	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-ch3-figures readme \
-	results-mvdeepmdp-gpoe-thesis results-mvdeepmdp-moe-thesis
+	results-mvdeepmdp-gpoe-thesis results-mvdeepmdp-moe-thesis results-mvdeepmdp-gpoe-stopgrad-thesis
 
 results-baselines-thesis: setup
 	$(EXPERIMENT) baselines_thesis --methods $(BASELINE_METHODS) -- uncertainty=thesis eval.trials=100
@@ -63,6 +63,10 @@ results-sac-cpu-realistic: setup
 # after its train/eval input fix; thesis cell, part1/pcb1, one seed each.
 results-mvdeepmdp-gpoe-thesis: setup
 	$(EXPERIMENT) mvdeepmdp_gpoe_thesis --seeds 0 --jobs 1 -- pipeline=mvdeepmdp_cpu fusion=gpoe uncertainty=thesis
+# Control for the gPoE retrain: the same run with the stop-gradient on the next-step posterior (the old default).
+results-mvdeepmdp-gpoe-stopgrad-thesis: setup
+	$(EXPERIMENT) mvdeepmdp_gpoe_stopgrad_thesis --seeds 0 --jobs 1 -- pipeline=mvdeepmdp_cpu fusion=gpoe \
+		ablation=stop_gradient uncertainty=thesis
 results-mvdeepmdp-moe-thesis: setup
 	$(EXPERIMENT) mvdeepmdp_moe_thesis --seeds 0 --jobs 1 -- pipeline=mvdeepmdp_cpu fusion=moe uncertainty=thesis
 results-camera-resolution: setup
