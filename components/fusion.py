@@ -44,6 +44,7 @@ from typing import Literal
 import torch
 from torch import nn
 from torch.distributions import Categorical, Independent, MixtureSameFamily, Normal
+from torchrl.modules import MLP
 
 __all__ = [
     "Fusion",
@@ -53,21 +54,20 @@ __all__ = [
     "MoE",
     "NaiveMean",
     "UniformMixture",
-    "make_weight_mlp",
+    "ln_silu_mlp",
 ]
 
 
-def make_weight_mlp(in_dim: int, out_dim: int, hidden_dim: int = 1024, num_layers: int = 2) -> nn.Sequential:
-    """``num_layers`` x (Linear -> LayerNorm -> SiLU) then a Linear head (thesis §4.1.3)."""
-    if num_layers < 0:
-        raise ValueError(f"num_layers must be >= 0, got {num_layers}")
-    layers: list[nn.Module] = []
-    width = in_dim
-    for _ in range(num_layers):
-        layers += [nn.Linear(width, hidden_dim), nn.LayerNorm(hidden_dim), nn.SiLU()]
-        width = hidden_dim
-    layers.append(nn.Linear(width, out_dim))
-    return nn.Sequential(*layers)
+def ln_silu_mlp(in_features: int, hidden_sizes: Sequence[int], out_features: int | None = None) -> MLP:
+    """``len(hidden_sizes)`` x (Linear -> LayerNorm -> SiLU) (thesis §4.1.3: every MVDeepMDP network), then a
+    Linear head to ``out_features``; without ``out_features`` the last hidden layer is the output."""
+    hidden = [int(h) for h in hidden_sizes]
+    last = out_features is None
+    if last and not hidden:
+        raise ValueError("hidden_sizes must contain at least one layer")
+    return MLP(in_features=int(in_features), out_features=hidden[-1] if last else int(out_features),
+               num_cells=hidden[:-1] if last else hidden, activation_class=nn.SiLU, norm_class=nn.LayerNorm,
+               norm_kwargs=[{"normalized_shape": h} for h in hidden], activate_last_layer=last)
 
 
 class Fusion(nn.Module):
@@ -223,11 +223,13 @@ class GPoE(GaussianFusion):
     ) -> None:
         super().__init__(latent_dim=latent_dim, embedding_dim=embedding_dim,
                          num_modalities=num_modalities, min_std=min_std, max_std=max_std)
+        if num_layers < 0:
+            raise ValueError(f"num_layers must be >= 0, got {num_layers}")
+        hidden = [hidden_dim] * num_layers
         if weight_input == "joint":
-            self.weight_net = make_weight_mlp(num_modalities * embedding_dim, num_modalities * latent_dim,
-                                              hidden_dim, num_layers)
+            self.weight_net = ln_silu_mlp(num_modalities * embedding_dim, hidden, num_modalities * latent_dim)
         elif weight_input == "per_modality":
-            self.weight_net = make_weight_mlp(embedding_dim, latent_dim, hidden_dim, num_layers)
+            self.weight_net = ln_silu_mlp(embedding_dim, hidden, latent_dim)
         else:
             raise ValueError(f"weight_input must be 'joint' or 'per_modality', got {weight_input!r}")
         self.weight_input = weight_input

@@ -2,7 +2,7 @@ r"""Multimodal Variational DeepMDP model (thesis §4.1, Fig. 4.1, Table A.2).
 
 Per modality ``i = 1..M`` (stacking order = the encoder's ``in_keys``: image keys, then state keys)::
 
-    q_i(z_t^i | x_t^i)            = N(mu_i, sigma_i)           MultimodalStochasticEncoder (encoders.py)
+    q_i(z_t^i | x_t^i)            = N(mu_i, sigma_i)           MultimodalEncoder with heads (encoders.py)
     q(z_t^joint | X_t)            = fusion(mu, sigma, e)       GPoE / PoE / MoE / NaiveMean (fusion.py)
     p_i(z_{t+1}^i | z_t^i, a_t)   = N(mu~_i, sigma~_i)         LatentTransition, one per modality
     p(z_{t+1}^joint | Z_t, a_t)   = transition_fusion(mu~, sigma~, h~)
@@ -14,7 +14,7 @@ Ablation ``joint_transition="feedforward"`` (thesis eq. 4.20, "no gPoE joint tra
 ``p(z_{t+1}^joint | z_t^joint, a_t)`` is one Gaussian MLP on ``[z_t^joint, a_t]`` instead.
 
 All networks are ``num_layers x (Linear -> LayerNorm -> SiLU)`` (2 x 512) followed by the Gaussian
-head of :class:`~peginsert.components.encoders.GaussianHead` (softplus std + ``min_std``), "the design
+head of :func:`~peginsert.components.encoders.gaussian_head` (softplus std + ``min_std``), "the design
 of the encoder models for state-based modalities" (§4.1.3). Every parameter of :class:`MVDeepMDP`
 belongs to the representation ``Phi`` of eq. 4.14 (trained by AdamW 3e-4, wd 0.01); the SAC heads
 live in :mod:`peginsert.components.sac` and read the ``z_joint`` key written by
@@ -23,8 +23,8 @@ live in :mod:`peginsert.components.sac` and read the ``z_joint`` key written by
 One encoder forward per time step: :meth:`MVDeepMDP.encode` returns a :class:`LatentState` (view
 means/stds/embeddings, view samples ``z_t^i`` and the fused ``z_t^joint``), which the ELBO
 (:mod:`peginsert.components.elbo_loss`) and SAC share; :func:`write_latent_state` /
-:func:`read_latent_state` store it in a TensorDict (modality axis at -2: ``[*B, M, D]``, the layout of
-``MultimodalStochasticEncoder.as_tensordict_module``).
+:func:`read_latent_state` store it in a TensorDict (modality axis at -2: ``[*B, M, D]``: a TensorDict's
+entries start with its batch dims).
 
 Sampling: ``encode(sample=True)`` draws reparameterised samples (eq. 4.7; for :class:`MoE` one sample
 per expert = the stratified sample of eq. 4.15, and ``z_joint`` picks one expert's sample per batch
@@ -48,15 +48,8 @@ from tensordict.nn.probabilistic import interaction_type
 from torch import nn
 from torch.distributions import Distribution, Independent, Normal
 
-from .encoders import (
-    THESIS_IMAGE_CHANNELS,
-    GaussianHead,
-    MultimodalStochasticEncoder,
-    ln_silu_mlp,
-    make_multimodal_stochastic_encoder,
-)
-from .fusion import GPoE, MoE, NaiveMean, PoE, UniformMixture
-from .transforms import PixelScale
+from .encoders import THESIS_IMAGE_CHANNELS, MultimodalEncoder, gaussian_head, make_multimodal_encoder
+from .fusion import GPoE, MoE, NaiveMean, PoE, UniformMixture, ln_silu_mlp
 
 __all__ = [
     "REWARD_STD",
@@ -123,27 +116,15 @@ def diag_gaussian_kl(
 
 
 class GaussianMLP(nn.Module):
-    r"""``h = MLP_{LN+SiLU}(x)``, ``(mu, sigma) = GaussianHead(h)``; ``forward`` -> ``(mu, sigma, h)``."""
+    r"""``h = MLP_{LN+SiLU}(x)``, ``(mu, sigma) = gaussian_head(h)``; ``forward`` -> ``(mu, sigma, h)``."""
 
     def __init__(
-        self,
-        *,
-        in_features: int,
-        latent_dim: int = 128,
-        hidden_sizes: Sequence[int] = (512, 512),
-        std_parameterization: str = "softplus",
-        min_std: float = 0.1,
-        log_std_bounds: Sequence[float] = (-5.0, 2.0),
+        self, *, in_features: int, latent_dim: int = 128, hidden_sizes: Sequence[int] = (512, 512), min_std: float = 0.1
     ) -> None:
         super().__init__()
-        self.mlp, self.hidden_dim = ln_silu_mlp(in_features, hidden_sizes)
-        self.head = GaussianHead(
-            in_features=self.hidden_dim,
-            out_features=latent_dim,
-            std_parameterization=std_parameterization,
-            min_std=min_std,
-            log_std_bounds=log_std_bounds,
-        )
+        self.mlp = ln_silu_mlp(in_features, hidden_sizes)
+        self.hidden_dim = int(self.mlp.out_features)
+        self.head = gaussian_head(self.hidden_dim, latent_dim, min_std)
         self.in_features = int(in_features)
         self.latent_dim = int(latent_dim)
 
@@ -225,8 +206,8 @@ class RewardDecoder(nn.Module):
         super().__init__()
         if not std > 0:
             raise ValueError(f"reward std must be > 0, got {std}")
-        self.mlp, width = ln_silu_mlp(int(latent_dim) + int(action_dim), hidden_sizes)
-        self.out = nn.Linear(width, 1)
+        self.mlp = ln_silu_mlp(int(latent_dim) + int(action_dim), hidden_sizes)
+        self.out = nn.Linear(self.mlp.out_features, 1)
         self.std = float(std)
         self.latent_dim = int(latent_dim)
         self.action_dim = int(action_dim)
@@ -366,12 +347,11 @@ class MVDeepMDP(nn.Module):
     r"""Encoders + fusion + per-modality transitions + joint transition + shared reward decoder.
 
     Args:
-        encoder: :class:`MultimodalStochasticEncoder` (means/stds ``[M, *B, D]``, embeddings ``[M, *B, E]``).
+        encoder: :class:`~peginsert.components.encoders.MultimodalEncoder` with Gaussian heads (means/stds
+            ``[M, *B, D]``, embeddings ``[M, *B, E]``); it pixel-scales raw uint8 ``[*B, H, W, C]`` frames itself
+            (float ``[*B, C, H, W]`` pass), so the replay buffer keeps uint8 frames.
         fusion: encoder-side fusion ``q(z^joint | X)`` (GPoE, PoE, MoE, NaiveMean or compatible).
         action_dim: ``dim(A)``.
-        image_keys: inputs that arrive as raw uint8 ``[*B, H, W, C]`` frames; they are pixel-scaled
-            (:class:`~peginsert.components.transforms.PixelScale`) inside :meth:`encode` when uint8
-            (float ``[*B, C, H, W]`` inputs pass through), so the replay buffer keeps uint8 frames.
         transition_hidden: hidden sizes of each :class:`LatentTransition` (2 x 512).
         reward_hidden: hidden sizes of the :class:`RewardDecoder` (2 x 512).
         reward_std: reward decoder sigma (0.2).
@@ -381,26 +361,22 @@ class MVDeepMDP(nn.Module):
             ``fusion`` 's class (:func:`make_transition_fusion`) with ``embedding_dim`` = the
             transitions' hidden size. Must not be ``fusion`` itself.
         joint_transition_hidden: hidden sizes of the feed-forward joint transition (2 x 512).
-        std_parameterization, min_std, log_std_bounds: Gaussian heads of the transition models
-            (same meaning and defaults as the encoders').
+        min_std: sigma floor of the transition models' Gaussian heads (as the encoders').
     """
 
     def __init__(
         self,
         *,
-        encoder: MultimodalStochasticEncoder,
+        encoder: MultimodalEncoder,
         fusion: nn.Module,
         action_dim: int,
-        image_keys: Sequence[str] = (),
         transition_hidden: Sequence[int] = (512, 512),
         reward_hidden: Sequence[int] = (512, 512),
         reward_std: float = REWARD_STD,
         joint_transition: Literal["fusion", "feedforward"] = "fusion",
         transition_fusion: nn.Module | None = None,
         joint_transition_hidden: Sequence[int] = (512, 512),
-        std_parameterization: str = "softplus",
         min_std: float = 0.1,
-        log_std_bounds: Sequence[float] = (-5.0, 2.0),
     ) -> None:
         super().__init__()
         if joint_transition not in ("fusion", "feedforward"):
@@ -408,14 +384,9 @@ class MVDeepMDP(nn.Module):
         self.encoder = encoder
         self.fusion = fusion
         keys = list(encoder.in_keys)
-        self.image_keys = list(image_keys)
-        unknown = [k for k in self.image_keys if k not in keys]
-        if unknown:
-            raise ValueError(f"image_keys {unknown} are not encoder inputs {keys}")
-        self.pixel_scale = nn.ModuleDict({k: PixelScale(in_keys=[k]) for k in self.image_keys})
         self.latent_dim = int(encoder.latent_dim)
         self.action_dim = int(action_dim)
-        head = dict(std_parameterization=std_parameterization, min_std=min_std, log_std_bounds=log_std_bounds)
+        head = dict(min_std=min_std)
         self.transition = MultimodalLatentTransition(
             keys=keys,
             latent_dim=self.latent_dim,
@@ -465,8 +436,6 @@ class MVDeepMDP(nn.Module):
             x = obs.get(k) if isinstance(obs, TensorDictBase) else obs[k]
             if x is None:
                 raise KeyError(f"observation key {k!r} missing (model in_keys {self.in_keys})")
-            if k in self.pixel_scale and x.dtype == torch.uint8:
-                x = self.pixel_scale[k](**{k: x})
             out.append(x)
         return out
 
@@ -597,31 +566,32 @@ def make_mvdeepmdp(
     """Build :class:`MVDeepMDP` from the env's specs (raw uint8 HWC cameras, float states).
 
     ``fusion``: a name for :func:`make_fusion` (``fusion_kwargs`` e.g. ``hidden_dim``) or a built
-    module. ``encoder_kwargs`` go to :func:`~peginsert.components.encoders.make_multimodal_stochastic_encoder`
-    (strides, ``state_hidden``, ``min_std``...). ``joint_transition="feedforward"`` is the eq. 4.20 ablation.
+    module. ``encoder_kwargs`` go to :func:`~peginsert.components.encoders.make_multimodal_encoder`
+    (strides, ``state_hidden`` (default 2 x 512), ``min_std``...); the camera embeddings are ``embedding_dim``
+    wide. ``joint_transition="feedforward"`` is the eq. 4.20 ablation.
     """
-    encoder = make_multimodal_stochastic_encoder(
+    encoder = make_multimodal_encoder(
         observation_spec,
         image_keys=image_keys,
         state_keys=state_keys,
         latent_dim=latent_dim,
         embedding_dim=embedding_dim,
+        image_out=embedding_dim,
         image_channels=image_channels,
-        **dict(encoder_kwargs or {}),
+        **{"state_hidden": (512, 512), **dict(encoder_kwargs or {})},
     )
     if isinstance(fusion, str):
         fusion = make_fusion(
             fusion,
             latent_dim=latent_dim,
             embedding_dim=embedding_dim,
-            num_modalities=encoder.num_modalities,
+            num_modalities=len(encoder.in_keys),
             **dict(fusion_kwargs or {}),
         )
     model = MVDeepMDP(
         encoder=encoder,
         fusion=fusion,
         action_dim=int(action_spec.shape[-1]),
-        image_keys=image_keys,
         transition_hidden=transition_hidden,
         reward_hidden=reward_hidden,
         reward_std=reward_std,

@@ -16,8 +16,8 @@ actions: the actor's mode, tanh of the mean for SB3) on the same test cases with
 Matched (value from the resolved config -> SB3 argument):
   env             cfg.env -> the gym id's kwargs (same `make_settings`, same dm_control task); env seed = --seed
   networks        model.hidden -> net_arch pi/qf (2 x 512, ReLU); 2 critics -> n_critics; the state
-                  embedding model.state_keys/state_out -> features extractor built from the *same*
-                  `StateProjection` layers (tanh(LayerNorm(W s + b)), 64 per key, concatenated in key order)
+                  embedding model.state_keys/state_out -> features extractor built by the *same*
+                  `make_multimodal_encoder` (tanh(LayerNorm(W s + b)), 64 per key, concatenated in key order)
   optimisation    loss.lr -> learning_rate (Adam, betas 0.9/0.999 on both sides); loss.gamma, loss.tau
                   (Polyak after every update: target_update_interval=1); buffer.batch_size; buffer size
   entropy         alpha learned from loss.alpha_init -> ent_coef="auto_<alpha_init>"; target entropy of our
@@ -79,8 +79,9 @@ except ImportError as err:  # a dev dependency, not a runtime one
 import gymnasium  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
+from torchrl.data import Composite, Unbounded  # noqa: E402
 
-from peginsert.components.encoders import StateProjection  # noqa: E402
+from peginsert.components.encoders import make_multimodal_encoder  # noqa: E402
 from peginsert.envs import ENV_ID  # noqa: E402
 from peginsert.pipelines.env_factory import EvalPolicy, cell_env_kwargs, eval_transform  # noqa: E402
 from peginsert.pipelines.evaluation import ConstantPolicyFactory, evaluate  # noqa: E402
@@ -91,8 +92,8 @@ CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 # --- SB3 side ------------------------------------------------------------------------------------------
 class StateProjectionExtractor(BaseFeaturesExtractor):
-    """SB3 features extractor made of our state embedding: one `StateProjection` per key, concatenated
-    in `state_keys` order (as `MultimodalEncoder` does), so both sides train the same architecture."""
+    """SB3 features extractor made of our state embedding (`make_multimodal_encoder` without cameras: one
+    projection per key, concatenated in `state_keys` order), so both sides train the same architecture."""
 
     def __init__(self, observation_space: gymnasium.spaces.Dict, state_keys: list[str], out_features: int):
         missing = sorted(set(state_keys) - set(observation_space.spaces))
@@ -100,13 +101,12 @@ class StateProjectionExtractor(BaseFeaturesExtractor):
             raise ValueError(f"state keys {missing} are not in the observation space {sorted(observation_space)}")
         super().__init__(observation_space, features_dim=len(state_keys) * int(out_features))
         self.state_keys = list(state_keys)
-        self.projections = nn.ModuleDict({
-            k: StateProjection(in_features=int(np.prod(observation_space[k].shape)), out_features=int(out_features),
-                               name=k)
-            for k in self.state_keys})
+        spec = Composite({k: Unbounded(shape=(int(np.prod(observation_space[k].shape)),)) for k in self.state_keys})
+        self.encoder = make_multimodal_encoder(spec, image_keys=(), state_keys=self.state_keys,
+                                               state_out=int(out_features))
 
     def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
-        return torch.cat([self.projections[k](observations[k].flatten(1)) for k in self.state_keys], dim=-1)
+        return self.encoder(*[observations[k].flatten(1) for k in self.state_keys])
 
 
 class SB3Policy(nn.Module):

@@ -5,11 +5,11 @@ import math
 import pytest
 import torch
 from tensordict import TensorDict
+from tensordict.nn import NormalParamExtractor
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from peginsert.components.elbo_loss import MVDeepMDPLoss, make_mvdeepmdp_updater
-from peginsert.components.encoders import GaussianHead
 from peginsert.components.fusion import GPoE
 from peginsert.components.mvdeepmdp import (
     MVDeepMDP,
@@ -300,7 +300,7 @@ def test_feedforward_variant_runs_for(fusion):
 @pytest.mark.parametrize("fusion", ("gpoe", "moe"))
 def test_finite_for_extreme_stds(fusion, enc_std, trans_std):
     model = _model(fusion)
-    encoder_heads = {id(m) for m in model.encoder.modules() if isinstance(m, GaussianHead)}
+    encoder_heads = {id(m) for m in model.encoder.modules() if isinstance(m, NormalParamExtractor)}
 
     def force(value):
         def hook(module, args, output):
@@ -310,7 +310,7 @@ def test_finite_for_extreme_stds(fusion, enc_std, trans_std):
         return hook
 
     for m in model.modules():
-        if isinstance(m, GaussianHead):
+        if isinstance(m, NormalParamExtractor):
             m.register_forward_hook(force(enc_std if id(m) in encoder_heads else trans_std))
     out = MVDeepMDPLoss(model)(_represent(model, _batch()))
     assert all(torch.isfinite(v).all() for v in out.values()), {k: float(v) for k, v in out.items()}

@@ -84,14 +84,18 @@ def test_critic_update_equals_the_old_sac_updater(env, sac_batch, pixels):
 
 
 def test_mvdeepmdp_update_equals_the_old_updater_with_the_stop_gradient():
-    """With the old default (stop-gradient) the first update matches MVDeepMDPUpdater: the critic bitwise;
-    Phi to float rounding, since the critic's and the ELBO's gradients now accumulate in two backward passes."""
+    """With the old default (stop-gradient) the first update matches MVDeepMDPUpdater: the losses bitwise; Phi
+    to float rounding, since the critic's and the ELBO's gradients now accumulate in two backward passes; the
+    critic to float rounding too (~1e-11 relative), since the Gaussian heads are tensordict's
+    NormalParamExtractor, whose softplus runs on a contiguous copy of the raw scale (the old head's on the
+    strided chunk: <= 1 ulp apart; with the old softplus call the critic matches bitwise)."""
     model = mvdeepmdp_model("gpoe")
     up = make_mvdeepmdp_updater(model, mvdeepmdp_specs()[1], hidden=(32, 32), detach_next_posterior=True)
     torch.manual_seed(4)
     stats = up.update(mvdeepmdp_batch(seed=10))
     golden = GOLDEN["mvdeepmdp"]
-    assert _fingerprint(up.loss.qvalue_network_params.values(True, True)) == golden["critic"]
+    torch.testing.assert_close(torch.tensor(_fingerprint(up.loss.qvalue_network_params.values(True, True))),
+                               torch.tensor(golden["critic"]), rtol=1e-9, atol=0)
     torch.testing.assert_close(torch.tensor(_fingerprint(model.parameters())), torch.tensor(golden["model"]),
                                rtol=1e-8, atol=0)
     assert (stats["loss_qvalue"], stats["elbo"]) == (golden["loss_qvalue"], golden["elbo"])

@@ -20,7 +20,7 @@ from peginsert.components.offpolicy_update import OffPolicyUpdater, sac_alpha_lo
 from peginsert.components.sac import (
     NonFiniteLossError,
     TanhBoundedNormalParams,
-    make_naive_sac_loss,
+    make_sac_loss,
     make_sac_modules,
     make_sac_updater,
 )
@@ -73,7 +73,7 @@ def _same(a, b) -> bool:
 def test_modules_shapes_and_policy(env):
     modules = _modules(env)
     assert modules.encoder.out_keys == ["embedding"]
-    assert modules.encoder_net.out_features == 2 * 16 + 3 * 8
+    assert modules.encoder.module.out_features == 2 * 16 + 3 * 8
     assert len(modules.qvalue_nets) == 2
     td = env.reset()
     out = modules.policy(td.clone())
@@ -124,7 +124,7 @@ def test_log_std_bounds(mapping):
 
 def test_actor_scale_bounded_for_extreme_embeddings(env):
     modules = _modules(env)
-    td = TensorDict({"embedding": 1e3 * torch.randn(64, modules.encoder_net.out_features)}, [64])
+    td = TensorDict({"embedding": 1e3 * torch.randn(64, modules.encoder.module.out_features)}, [64])
     out = modules.actor(td)
     assert (out["scale"].log() >= -11.5 - 1e-4).all() and (out["scale"].log() <= 1.6 + 1e-4).all()
 
@@ -135,7 +135,7 @@ def test_actor_scale_bounded_for_extreme_embeddings(env):
 def test_encoder_called_exactly_twice_per_update(env, batch):
     modules, up = _updater(env)
     calls = []
-    modules.encoder_net.register_forward_hook(lambda mod, args, out: calls.append(args[0].shape[0]))
+    modules.encoder.module.register_forward_hook(lambda mod, args, out: calls.append(args[0].shape[0]))
     s1 = up.update(batch)
     assert not s1["actor_updated"] and calls == [BATCH, BATCH]  # obs, next obs
     calls.clear()
@@ -146,9 +146,9 @@ def test_encoder_called_exactly_twice_per_update(env, batch):
 
 def test_naive_composition_re_encodes(env, batch):
     modules = _modules(env)
-    naive = make_naive_sac_loss(modules)
+    naive = make_sac_loss(modules, naive=True)
     calls = []
-    modules.encoder_net.register_forward_hook(lambda *a: calls.append(1))
+    modules.encoder.module.register_forward_hook(lambda *a: calls.append(1))
     naive(batch)
     assert len(calls) > 2  # actor(obs), actor(next), critics(obs), targets(next), critics in actor loss
 
@@ -165,7 +165,7 @@ def _losses_at_current_parameters(up, batch):
 
 def test_encode_once_equals_naive_losses(env, batch):
     modules, up = _updater(env)
-    naive = make_naive_sac_loss(modules)
+    naive = make_sac_loss(modules, naive=True)
     torch.manual_seed(123)
     ours = _losses_at_current_parameters(up, batch)
     ref_td = batch.clone()
@@ -186,7 +186,7 @@ def _grads(loss, params):
 
 def test_critic_gradient_reaches_encoder_not_actor(env, batch):
     modules, up = _updater(env)
-    enc = list(modules.encoder_net.parameters())
+    enc = list(modules.encoder.module.parameters())
     actor = list(modules.actor.parameters())
     losses = _losses_at_current_parameters(up, batch)
     critic_enc = _grads(losses["loss_qvalue"], enc)
@@ -200,7 +200,7 @@ def test_encoder_moves_by_the_critic_step_only(env, batch):
     """SAC-AE: with the critic's step disabled, a full actor update leaves the encoder untouched, and the
     encoder's .grad equals the critic loss' gradient alone."""
     modules, up = _updater(env)
-    enc = list(modules.encoder_net.parameters())
+    enc = list(modules.encoder.module.parameters())
     up.update(batch)  # update 1: critic only
     before = [p.detach().clone() for p in enc]
     torch.manual_seed(7)
@@ -222,12 +222,12 @@ def test_update_moves_params_and_targets_by_tau(env, batch):
     online = list(loss.qvalue_network_params.values(True, True))
     target = list(loss.target_qvalue_network_params.values(True, True))
     assert _same(online, target)  # targets start as copies
-    enc_before = _snapshot(modules.encoder_net.parameters())
+    enc_before = _snapshot(modules.encoder.module.parameters())
     online_before = _snapshot(online)
     target_before = _snapshot(target)
     stats = up.update(batch)
     assert all(math.isfinite(v) for k, v in stats.items() if k.startswith("loss"))
-    assert not _same(online_before, online) and not _same(enc_before, modules.encoder_net.parameters())
+    assert not _same(online_before, online) and not _same(enc_before, modules.encoder.module.parameters())
     for old_t, new_t, new_o in zip(target_before, target, online, strict=True):
         assert torch.equal(new_t, torch.lerp(old_t, new_o.detach(), 0.01))  # SoftUpdate's formula
         torch.testing.assert_close(new_t, 0.99 * old_t + 0.01 * new_o.detach(), rtol=0, atol=1e-7)
@@ -252,11 +252,11 @@ def test_actor_and_alpha_updated_every_second_update(env, batch):
 
 def test_non_finite_loss_raises_naming_the_term(env, batch):
     modules, up = _updater(env)
-    before = _snapshot(modules.encoder_net.parameters())
+    before = _snapshot(modules.encoder.module.parameters())
     batch.set(("next", "reward"), torch.full((BATCH, 1), float("nan")))
     with pytest.raises(NonFiniteLossError, match="loss_qvalue"):
         up.update(batch)
-    assert _same(before, modules.encoder_net.parameters()) and up.num_updates == 0
+    assert _same(before, modules.encoder.module.parameters()) and up.num_updates == 0
 
 
 def test_non_finite_actor_term_is_named(env, batch, monkeypatch):
@@ -298,7 +298,7 @@ def test_determinism_20_updates(env, batch):
         torch.manual_seed(4)
         for _ in range(20):
             up.update(batch.clone())
-        return _snapshot([*up.loss.parameters(), *modules.encoder_net.parameters()]) + _snapshot(
+        return _snapshot([*up.loss.parameters(), *modules.encoder.module.parameters()]) + _snapshot(
             up.loss.target_qvalue_network_params.values(True, True)
         )
 
