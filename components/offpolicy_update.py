@@ -167,14 +167,6 @@ class OffPolicyUpdater:
         out.update({o.name: o.optimizer for o in self.objectives})
         return out
 
-    def __getattr__(self, name: str):
-        # `<objective>_optimizer` (e.g. representation_optimizer) as an attribute, as the loop's checkpoint expects
-        if name.endswith("_optimizer") and "objectives" in self.__dict__:
-            for o in self.__dict__["objectives"]:
-                if f"{o.name}_optimizer" == name:
-                    return o.optimizer
-        raise AttributeError(f"{type(self).__name__!r} has no attribute {name!r}")
-
     def state_dict(self) -> dict[str, object]:
         state: dict[str, object] = {"num_updates": self.num_updates}
         state.update({f"{k}_optimizer": opt.state_dict() for k, opt in self.optimizers.items()})

@@ -1,4 +1,4 @@
-"""The off-policy learner loop shared by the training pipelines (SAC now, MVDeepMDP later).
+"""The off-policy learner loop shared by the training pipelines (SAC, MVDeepMDP).
 
     for each collector batch (10 transitions from one actor):
         store it in the prioritized buffer (frame-once)
@@ -8,7 +8,8 @@
         log (tqdm + TorchRL loggers), checkpoint, stop at `total_env_steps`
 
 The updater is anything with `update(batch) -> dict` that writes `td_error` into the batch and has
-`state_dict`/`load_state_dict` (optimizer states and update counter), e.g. `SACUpdater`.
+`state_dict`/`load_state_dict` (optimizer states and update counter) and an `optimizers` mapping (name ->
+optimizer), e.g. `peginsert.components.offpolicy_update.OffPolicyUpdater`.
 
 Lifetime: the loop owns the collector, whose actor processes start when it is built. `run()` (resume
 included) shuts them down on every way out: normal end, any exception, SIGTERM and Ctrl-C; `close()`
@@ -95,6 +96,7 @@ class OffPolicyLoop:
                  on_log: Callable[[dict], None] | None = None, shutdown_timeout_s: float = 10.0,
                  failure_shutdown_timeout_s: float = 2.0):
         if updates_per_batch < 0 or total_env_steps < 1:
+            collector.shutdown()  # the loop owns the running actors: none may outlive a failed construction
             raise ValueError(f"need updates_per_batch >= 0 and total_env_steps >= 1, got {updates_per_batch}, "
                              f"{total_env_steps}")
         self.collector, self.buffer, self.updater = collector, buffer, updater
@@ -128,8 +130,7 @@ class OffPolicyLoop:
         return self.run_dir / "checkpoints" / "last.pt"
 
     def _optimizers(self) -> dict:
-        state = self.updater.state_dict()
-        return {k: getattr(self.updater, k) for k, v in state.items() if k.endswith("optimizer") and v is not None}
+        return {f"{name}_optimizer": opt for name, opt in self.updater.optimizers.items()}
 
     def save(self) -> Path:
         counters = dict(self.counters, num_updates=int(getattr(self.updater, "num_updates", 0)))

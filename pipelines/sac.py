@@ -54,9 +54,9 @@ def build(cfg: DictConfig, run_dir: Path):
     probe.close()
     updater = instantiate(cfg.loss)(modules)
     buffer = instantiate(cfg.buffer)
+    loggers = RunLoggers(run_dir, exp_name=str(cfg.pipeline.name), backends=list(cfg.logger.backends))
     collector = make_collector(env_factory, modules.policy, **OmegaConf.to_container(cfg.collector, resolve=True))
     collector.set_seed(int(cfg.seed))
-    loggers = RunLoggers(run_dir, exp_name=str(cfg.pipeline.name), backends=list(cfg.logger.backends))
     loop = OffPolicyLoop(collector=collector, buffer=buffer, updater=updater,
                          modules=checkpointed_modules(modules, updater), loggers=loggers,
                          run_dir=run_dir, config=OmegaConf.to_container(cfg, resolve=True),

@@ -196,7 +196,7 @@ class StandInCollector:
 
 
 def stand_in_loop(tmp_path, collector):
-    updater = SimpleNamespace(num_updates=0, state_dict=dict)
+    updater = SimpleNamespace(num_updates=0, state_dict=dict, optimizers={})
     return OffPolicyLoop(collector=collector, buffer=None, updater=updater, modules={}, loggers=None,
                          run_dir=tmp_path, total_env_steps=10, progress=False)
 

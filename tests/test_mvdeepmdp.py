@@ -377,7 +377,7 @@ def test_updater_runs_sac_on_z_joint_and_writes_priorities():
     model = _model("gpoe")
     _, act = _specs()
     up = make_mvdeepmdp_updater(model, act, hidden=(32, 32), z_key="embedding")
-    opt = up.representation_optimizer
+    opt = up.optimizers["representation"]
     assert isinstance(opt, torch.optim.AdamW)
     assert opt.defaults["lr"] == 3e-4 and opt.defaults["weight_decay"] == 0.01
     assert {id(p) for p in model.parameters()} == {id(p) for g in opt.param_groups for p in g["params"]}

@@ -211,7 +211,7 @@ def test_state_dict_round_trip_and_missing_optimizer_is_named():
                              "representation_optimizer"]
     other = make_mvdeepmdp_updater(mvdeepmdp_model("gpoe"), mvdeepmdp_specs()[1], hidden=(32, 32))
     other.load_state_dict(state)
-    assert other.num_updates == 1 and other.representation_optimizer.state_dict()["state"].keys() == \
-        up.representation_optimizer.state_dict()["state"].keys()
+    assert other.num_updates == 1 and other.optimizers["representation"].state_dict()["state"].keys() == \
+        up.optimizers["representation"].state_dict()["state"].keys()
     with pytest.raises(KeyError, match="representation_optimizer"):
         other.load_state_dict({k: v for k, v in state.items() if k != "representation_optimizer"})
