@@ -58,6 +58,31 @@ from tensordict import TensorDictBase
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictPrioritizedReplayBuffer
 from torchrl.data.replay_buffers.storages import Storage, TensorStorage
 
+# --- TorchRL internals (torchrl 0.14.1) -----------------------------------------------------------------
+# The frame-once buffer needs what TorchRL's public API does not offer: the storage's column tensordict
+# (reads and writes of a column at arbitrary rows), priority leaves of exactly 0 (never-sampled rows) and
+# the total priority. They are used only through these three functions, and the buffer subclass overrides
+# ReplayBuffer's `_sample` under its `_replay_lock`. tests/test_replay.py::test_torchrl_internals_in_use
+# fails loudly if an upgrade moves any of them.
+
+
+def storage_columns(storage: TensorStorage) -> TensorDictBase:
+    """The tensordict a TensorStorage keeps its rows in (``[capacity]``, written rows first)."""
+    return storage._storage
+
+
+def exclude_rows(sampler, index: torch.Tensor) -> None:
+    """Priority exactly 0 for ``index`` (sum-tree leaf 0, min-tree leaf +inf): never sampled, and no effect
+    on the importance weights."""
+    index = index.to(device=sampler.device, dtype=torch.long)
+    sampler._sum_tree[index] = torch.zeros(index.shape, dtype=sampler.dtype, device=sampler.device)
+    sampler._min_tree[index] = torch.full(index.shape, math.inf, dtype=sampler.dtype, device=sampler.device)
+
+
+def total_priority(sampler, n: int) -> float:
+    """Sum of the first ``n`` priority leaves (0: nothing sampleable)."""
+    return float(sampler._sum_tree.query(0, n))
+
 __all__ = [
     "FrameOncePrioritizedReplayBuffer",
     "make_replay_buffer",
@@ -139,33 +164,26 @@ class FrameOncePrioritizedReplayBuffer(TensorDictPrioritizedReplayBuffer):
             generator=generator,
             sampler_device="cpu",  # CPU sum/min trees: TorchRL's CUDA trees need a CUDA-built wheel
         )
-        if self._storage.ndim != 1:
+        if self.storage.ndim != 1:
             raise ValueError(f"{type(self).__name__} supports 1-D storages only.")
         self.image_keys = tuple(image_keys)
         if not self.image_keys:
             raise ValueError("image_keys must name at least one image entry.")
         self.done_key = done_key
         self.traj_key = traj_key
-        self.capacity = int(self._storage.max_size)
+        self.capacity = int(self.storage.max_size)
 
     # ------------------------------------------------------------------ helpers
     def _columns(self) -> TensorDictBase:
-        return self._storage._storage
+        return storage_columns(self.storage)
 
     def _exclude_from_sampling(self, index: torch.Tensor) -> None:
-        """Give rows priority exactly 0 (sum-tree leaf 0, min-tree leaf +inf): never sampled."""
-        if index.numel() == 0:
-            return
-        sampler = self.prioritized_sampler
-        index = index.to(device=sampler.device, dtype=torch.long)
-        sampler._sum_tree[index] = torch.zeros(index.shape, dtype=sampler.dtype, device=sampler.device)
-        sampler._min_tree[index] = torch.full(
-            index.shape, math.inf, dtype=sampler.dtype, device=sampler.device
-        )
+        if index.numel():
+            exclude_rows(self.prioritized_sampler, index)
 
     def _sampleable(self, index: torch.Tensor) -> torch.Tensor:
         """True for stored rows whose next frame is known (not a pad, not pending)."""
-        return self._columns().get(_NEXT_INDEX)[index.to(self._storage.device)].to(index.device) >= 0
+        return self._columns().get(_NEXT_INDEX)[index.to(self.storage.device)].to(index.device) >= 0
 
     @staticmethod
     def _match_keys(flat: TensorDictBase, skip: set) -> list:
@@ -183,7 +201,7 @@ class FrameOncePrioritizedReplayBuffer(TensorDictPrioritizedReplayBuffer):
         if len(self) == 0 or starts.numel() == 0:
             return []
         cols = self._columns()
-        n = len(self._storage)
+        n = len(self.storage)
         next_index = cols.get(_NEXT_INDEX)[:n]
         pad = cols.get(_PAD)[:n]
         pending = ((next_index < 0) & ~pad).nonzero().squeeze(-1).cpu()
@@ -305,7 +323,7 @@ class FrameOncePrioritizedReplayBuffer(TensorDictPrioritizedReplayBuffer):
                 continue
             cols.get(_NEXT_INDEX)[c] = int(index[out_pos[s]])
             cols.get(_NEXT_UID)[c] = base + int(out_pos[s])
-            self.prioritized_sampler.mark_update(torch.tensor([c]), storage=self._storage)
+            self.prioritized_sampler.mark_update(torch.tensor([c]), storage=self.storage)
 
         rows_index = index[out_pos].reshape(td.shape).to(tensordicts.device or "cpu")
         try:
@@ -320,8 +338,8 @@ class FrameOncePrioritizedReplayBuffer(TensorDictPrioritizedReplayBuffer):
             return self._sample_frame_once(batch_size)
 
     def _sample_frame_once(self, batch_size: int):
-        n = len(self._storage)
-        if n == 0 or float(self.prioritized_sampler._sum_tree.query(0, n)) <= 0:
+        n = len(self.storage)
+        if n == 0 or total_priority(self.prioritized_sampler, n) <= 0:
             raise RuntimeError(
                 "no sampleable transition yet: every stored row is a pad or waits for the next chunk of "
                 "its trajectory."
@@ -377,7 +395,7 @@ def num_transitions(buffer) -> int:
     n = len(storage)
     if n == 0:
         return 0
-    cols = storage._storage
+    cols = storage_columns(storage)
     if _PAD in cols.keys():
         return n - int(cols.get(_PAD)[:n].sum())
     return n
@@ -394,7 +412,7 @@ def bytes_per_transition(buffer, keys: Sequence[str] | None = None) -> float:
     n = len(storage)
     if n == 0:
         raise ValueError("the buffer is empty.")
-    cols = storage._storage
+    cols = storage_columns(storage)
     total = 0.0
     for key, tensor in cols.items(include_nested=True, leaves_only=True):
         last = key[-1] if isinstance(key, tuple) else key

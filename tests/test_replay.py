@@ -13,8 +13,11 @@ from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer
 from peginsert.components.replay import (
     FrameOncePrioritizedReplayBuffer,
     bytes_per_transition,
+    exclude_rows,
     make_replay_buffer,
     num_transitions,
+    storage_columns,
+    total_priority,
 )
 
 
@@ -345,3 +348,22 @@ def test_thesis_defaults_and_config_factory():
     sampler = default.prioritized_sampler
     assert (default.capacity, sampler.alpha, sampler.beta, default._batch_size) == (50_000, 0.6, 0.4, 128)
     assert default.image_keys == ("camera_0", "camera_1")
+
+
+def test_torchrl_internals_in_use():
+    """The three TorchRL internals the frame-once buffer relies on (components/replay.py) still behave: fails
+    loudly on an upgrade that moves them."""
+    rb = TensorDictPrioritizedReplayBuffer(alpha=1.0, beta=0.4, storage=LazyTensorStorage(8), batch_size=64,
+                                           priority_key="td_error")
+    data = TensorDict({"x": torch.arange(6.0), "td_error": torch.tensor([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])}, [6])
+    rb.extend(data)
+    rb.update_tensordict_priority(rb[torch.arange(6)].set("td_error", data["td_error"]))
+    columns = storage_columns(rb.storage)
+    assert columns.shape == (8,) and torch.equal(columns["x"][:6], torch.arange(6.0))
+    eps = rb.prioritized_sampler._eps
+    assert total_priority(rb.prioritized_sampler, 6) == pytest.approx(float((data["td_error"] + eps).sum()))
+    exclude_rows(rb.prioritized_sampler, torch.tensor([0, 5]))
+    assert total_priority(rb.prioritized_sampler, 6) == pytest.approx(float((data["td_error"][1:5] + eps).sum()))
+    drawn = torch.cat([rb.sample()["x"] for _ in range(10)])
+    assert not ((drawn == 0) | (drawn == 5)).any()
+    assert callable(getattr(type(rb), "_sample", None)) and hasattr(rb, "_replay_lock")  # overridden hooks
