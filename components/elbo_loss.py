@@ -21,18 +21,13 @@ DBC, where the latent transition is fitted to the embedding of :math:`s_{t+1}`. 
 (same encoders and encoder-side fusion, applied to ``("next", obs)``), and read the typeset ``x_t`` as a
 typo for ``x_{t+1}``.
 
-Stop-gradient (``detach_next_posterior=True``, default). The posterior side (from ``x_{t+1}``) of each KL
-is a *target*: it is computed under ``no_grad`` and gradients reach only the prior side, i.e. the
-transition models, the joint-transition fusion and, through the reparameterised samples ``z_t``, the
-encoders and the encoder fusion at time ``t``. This is the DBC convention
-(``diff = (mu_pred - next_h.detach()) / sigma_pred``, Zhang et al. 2021) and the usual latent
-self-prediction target (SPR, DeepMDP-style): without it the cheapest way to shrink the KL is to move the
-posterior towards the prior, i.e. make all encodings constant, which nothing prevents in the
-``no_reward`` ablation (eq. 4.12 only). It also means the next-observation encoder pass needs no
-backward, so one graph-carrying encoder forward (obs) + one ``no_grad`` forward (next obs) serve the
-ELBO and SAC. ``detach_next_posterior=False`` gives the textbook ELBO gradient on both sides (the next
-pass then keeps its graph; SAC's target still uses it without gradient, since SACLoss computes the target
-under ``no_grad``).
+Gradients (default, as eq. 4.12-4.14 and Algorithm 7 write it): both arguments of every KL are
+differentiated, the posterior of ``x_{t+1}`` as well as the prior from ``z_t``, so the representation's next
+pass keeps its graph (SAC's target still reads it without gradient: SACLoss computes it under ``no_grad``).
+``detach_next_posterior=True`` (``ablation=stop_gradient``) makes the posterior side a target, the DBC
+convention (``diff = (mu_pred - next_h.detach()) / sigma_pred``, Zhang et al. 2021): gradients then reach
+only the prior side. Without the KL's pull on the posterior, nothing keeps the encoder stds off their
+floor, and with equal stds across modalities a PoE is the mean of the means (the naive fusion).
 
 Variants:
 
@@ -58,18 +53,9 @@ Diagnostics (detached, not ``loss_*``): ``elbo`` (= J_M estimate = -sum of the l
 batch and latent dims, sums to 1 over modalities) and ``transition_weight_<modality>`` (joint-transition
 gPoE).
 
-Update (Algorithm 7), :class:`MVDeepMDPUpdater`::
-
-    0. represent: encode obs (graph) and next obs (no_grad by default) once -> z_joint, ("next", z_joint), ...
-    1. critic (line 12): SACLoss.qvalue_v2_loss on z_joint (target from ("next", z_joint), no_grad)
-    2. model  (line 13): ELBO above on the same representation;
-       one backward of loss_qvalue + sum(loss_*); Adam step on the critic heads, AdamW(3e-4, wd 0.01)
-       step on Phi (encoders, fusions, transitions, reward decoder). The encoders receive the ELBO
-       gradient and (``critic_trains_representation=True``, SAC-AE/DBC/§3.4 style) the critic gradient.
-    3. actor  (line 14), every ``actor_update_every`` updates: SACLoss.actor_loss on a *detached* z_joint
-       with the already-updated critic (SAC-AE: no actor gradient into Phi)
-    4. alpha  (line 15): alpha loss from the actor's log-prob
-    5. target (line 16): SoftUpdate(tau=0.01) of the target critics, every update.
+Update (Algorithm 7): :func:`make_mvdeepmdp_updater` plugs this loss into the off-policy core
+(:mod:`peginsert.components.offpolicy_update`) as one representation objective stepped by AdamW(3e-4,
+wd 0.01) over Phi, after the critic's step and before the actor's.
 """
 
 from __future__ import annotations
@@ -98,10 +84,9 @@ __all__ = [
 class MVDeepMDPLoss(LossModule):
     """Negative MVDeepMDP ELBO (eq. 4.12-4.14; MoE eq. 4.15; ablations eq. 4.19/4.20).
 
-    Input: a transition batch ``[B]`` with the observation keys (``model.in_keys``), ``action`` and
-    ``("next", obs)``, ``("next", "reward")``. If ``z_joint`` is already present (written by
-    :meth:`represent`, e.g. by :class:`MVDeepMDPUpdater` so SAC uses the same forward), the stored
-    representation is reused; otherwise :meth:`represent` runs first.
+    Input: a transition batch ``[B]`` with ``action``, ``("next", "reward")`` and the latent keys of obs and
+    next obs that the representation pass (:class:`~peginsert.components.mvdeepmdp.MVDeepMDPRepresentation`)
+    writes; the loss only reads them (a missing key is a KeyError naming it).
 
     Args:
         model: the :class:`~peginsert.components.mvdeepmdp.MVDeepMDP`.
@@ -110,8 +95,8 @@ class MVDeepMDPLoss(LossModule):
         no_views: drop the unimodal terms (eq. 4.19).
         no_joint_gpoe: feed-forward joint transition (eq. 4.20). None = infer from the model
             (``model.joint_transition_type == "feedforward"``); an explicit value must agree with it.
-        detach_next_posterior: stop-gradient on the posterior (next-observation) side of every KL
-            (see the module docstring).
+        detach_next_posterior: stop-gradient on the posterior (next-observation) side of every KL, an
+            ablation (see the module docstring); the updater then runs the next pass without graph.
     """
 
     @dataclass
