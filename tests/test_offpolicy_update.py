@@ -75,12 +75,19 @@ def test_critic_update_equals_the_old_sac_updater(env, sac_batch, pixels):
     torch.manual_seed(4)
     stats = up.update(sac_batch.clone())
     golden = GOLDEN["sac_pixels" if pixels else "sac_state"]
-    assert _fingerprint(up.loss.qvalue_network_params.values(True, True)) == golden["critic"]
-    assert _fingerprint(up.loss.target_qvalue_network_params.values(True, True)) == golden["target"]
-    assert _fingerprint(up.loss.actor_network_params.values(True, True)) == golden["actor"]
+    # Bitwise when the file runs alone; in the full suite other modules set torch's thread count, which
+    # reorders the convolutions' float reductions (differences ~1e-16 relative), hence rtol 1e-12.
+    same = dict(rtol=1e-12, atol=0)
+
+    def check(tensors, key):
+        torch.testing.assert_close(torch.tensor(_fingerprint(tensors)), torch.tensor(golden[key]), **same)
+
+    check(up.loss.qvalue_network_params.values(True, True), "critic")
+    check(up.loss.target_qvalue_network_params.values(True, True), "target")
+    check(up.loss.actor_network_params.values(True, True), "actor")
     if pixels:
-        assert _fingerprint(modules.encoder.parameters()) == golden["encoder"]
-    assert stats["loss_qvalue"] == golden["loss_qvalue"]
+        check(modules.encoder.parameters(), "encoder")
+    torch.testing.assert_close(torch.tensor(stats["loss_qvalue"]), torch.tensor(golden["loss_qvalue"]), **same)
 
 
 def test_mvdeepmdp_update_equals_the_old_updater_with_the_stop_gradient():
