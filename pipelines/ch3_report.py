@@ -369,10 +369,12 @@ def vision_vs_state(data: PresetData, threshold: float = THRESHOLD) -> dict:
     fr_cpu, fr_state = out["first_reaching"]["sac_cpu"], out["first_reaching"]["sac_state"]
     faster = None
     if fr_cpu and fr_state and fr_cpu["seeds"] and fr_state["seeds"]:
-        inf = math.inf
-        cpu = inf if fr_cpu["mean_env_steps"] is None else fr_cpu["mean_env_steps"]
-        state = inf if fr_state["mean_env_steps"] is None else fr_state["mean_env_steps"]
-        faster = bool(cpu < state)  # a seed that never reaches makes the mean "never" (infinite)
+        def rank(fr):
+            # more seeds reaching first (a seed that never reaches makes the mean "never"), then fewer env steps
+            steps = [r["env_steps"] for r in fr["runs"].values() if r["env_steps"] is not None]
+            return (-fr["reached"] / fr["seeds"], sum(steps) / len(steps) if steps else math.inf)
+
+        faster = bool(rank(fr_cpu) < rank(fr_state))
     out["vision_converges_faster"] = faster
 
     shorter, worse = None, []

@@ -195,3 +195,18 @@ def test_checks_fail_and_skip(results):
     assert checks["pose_servo_straight_down_le_40_tc1"].status == "FAIL"
     assert any("sac_cpu_realistic" in n for n in notes)
     assert vision_vs_state(data)["reproduced"] is None
+
+
+def test_vision_faster_when_more_seeds_converge(tmp_path):
+    """2 of 3 camera seeds reach 0.9 and no state seed does: both means are "never", vision still converges
+    faster (more seeds reach); equal fractions fall back to the mean env steps of the seeds that reached."""
+    root = tmp_path / "results"
+    for name, method, reaches in (("sac_cpu_realistic", "sac_cpu", [5000, None, 7000]),
+                                  ("sac_state_realistic", "sac_state", [None, None, None])):
+        _experiment(root, name, {f"seed{k}": (_rows(method, [50] * 7, [2.0] * 7), _history(reach))
+                                 for k, reach in enumerate(reaches)}, tmp_path)
+    assert vision_vs_state(load_preset(root, "realistic"))["vision_converges_faster"] is True
+    shutil.rmtree(root / "sac_state_realistic")
+    _experiment(root, "sac_state_realistic", {f"seed{k}": (_rows("sac_state", [50] * 7, [2.0] * 7), _history(r))
+                                              for k, r in enumerate([3000, None, 4000])}, tmp_path / "again")
+    assert vision_vs_state(load_preset(root, "realistic"))["vision_converges_faster"] is False

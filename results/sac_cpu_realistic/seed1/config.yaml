@@ -94,6 +94,8 @@ eval:
   parts: null
   boards: null
   progress: true
+  workers: 1
+  record_video: true
 train:
   total_env_steps: 20000
   learning_starts: 400
