@@ -34,7 +34,6 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torch import nn
 from torchrl.objectives import LossModule, SACLoss
 
 __all__ = [
@@ -274,13 +273,3 @@ class OffPolicyUpdater:
         stats.update(td_error=td_error, actor_updated=do_actor, num_updates=n)
         return stats
 
-
-def parameters_of(*modules: nn.Module | None) -> list[nn.Parameter]:
-    """Trainable parameters of ``modules``, each once, in order."""
-    seen, out = set(), []
-    for m in modules:
-        for p in (m.parameters() if m is not None else ()):
-            if p.requires_grad and id(p) not in seen:
-                seen.add(id(p))
-                out.append(p)
-    return out

@@ -4,8 +4,8 @@ updaters it replaced, the one private TorchRL call, and its errors."""
 from __future__ import annotations
 
 import pytest
+import test_sac
 import torch
-from mock_insertion_env import MockInsertionEnv
 from test_mvdeepmdp import _batch as mvdeepmdp_batch
 from test_mvdeepmdp import _model as mvdeepmdp_model
 from test_mvdeepmdp import _specs as mvdeepmdp_specs
@@ -15,8 +15,6 @@ from peginsert.components.offpolicy_update import NonFiniteLossError, sac_alpha_
 from peginsert.components.sac import make_sac_modules, make_sac_updater
 
 pytestmark = pytest.mark.filterwarnings("ignore:No target network updater:UserWarning")
-
-SMALL = dict(image_channels=(4, 4, 4, 4), image_out=16, state_out=8, hidden=(32, 32))
 
 # Fingerprints [sum, L2 norm, projection on a fixed random vector] of the parameters after update 1 (critic
 # only) of the updaters before the refactor, SACUpdater and MVDeepMDPUpdater at commit 1b02e2d (same seeds,
@@ -43,23 +41,15 @@ def _fingerprint(tensors) -> list[float]:
     return [float(v.sum()), float(v.norm()), float(v @ r)]
 
 
-@pytest.fixture(scope="module")
-def env():
-    return MockInsertionEnv(image_shape=(16, 16), max_steps=100, seed=0)
+SMALL = test_sac.SMALL
+# test_sac's fixtures: the mock env and its batch of 8 transitions, seed 0 (the golden values were recorded on it)
+env, sac_batch = test_sac.env, test_sac.batch_data
 
 
-@pytest.fixture(scope="module")
-def sac_batch(env):
-    torch.manual_seed(0)
-    td = env.rollout(8, break_when_any_done=False)
-    td.set(("next", "reward"), torch.randn(8, 1))
-    return td
-
-
-def _sac(env, pixels=True, **kw):
+def _sac(mock_env, pixels=True, **kw):
     torch.manual_seed(0)
     extra = {} if pixels else dict(image_keys=(), use_encoder=False)
-    modules = make_sac_modules(env.observation_spec, env.action_spec, log_std_mapping="tanh", **SMALL, **extra)
+    modules = make_sac_modules(mock_env.observation_spec, mock_env.action_spec, log_std_mapping="tanh", **SMALL, **extra)
     return modules, make_sac_updater(modules, **kw)
 
 
