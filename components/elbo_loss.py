@@ -28,6 +28,10 @@ pass keeps its graph (SAC's target still reads it without gradient: SACLoss comp
 convention (``diff = (mu_pred - next_h.detach()) / sigma_pred``, Zhang et al. 2021): gradients then reach
 only the prior side. Without the KL's pull on the posterior, nothing keeps the encoder stds off their
 floor, and with equal stds across modalities a PoE is the mean of the means (the naive fusion).
+``kl_balance=alpha`` (not in the thesis; DreamerV2's KL balancing, Hafner et al. 2021, eq. 2) keeps the value
+of every KL and splits its gradient: ``alpha KL(sg(q) || p) + (1 - alpha) KL(q || sg(p))``, so both arguments
+are trained but the posterior is pulled towards the prior ``(1-alpha)/alpha`` times as hard as the prior
+towards the posterior. ``alpha = 0.5`` is half the as-written gradient; ``alpha = 1`` is the stop-gradient.
 
 Variants:
 
@@ -97,6 +101,9 @@ class MVDeepMDPLoss(LossModule):
             (``model.joint_transition_type == "feedforward"``); an explicit value must agree with it.
         detach_next_posterior: stop-gradient on the posterior (next-observation) side of every KL, an
             ablation (see the module docstring); the updater then runs the next pass without graph.
+        kl_balance: None (the KL as written: one gradient through both arguments) or ``alpha`` in [0, 1]:
+            DreamerV2 KL balancing (module docstring). Closed-form KLs only, so not with the MoE
+            feed-forward joint transition, whose KL is a Monte-Carlo estimate.
     """
 
     @dataclass
@@ -135,6 +142,7 @@ class MVDeepMDPLoss(LossModule):
         no_views: bool = False,
         no_joint_gpoe: bool | None = None,
         detach_next_posterior: bool = False,
+        kl_balance: float | None = None,
     ) -> None:
         super().__init__()
         feedforward = model.joint_transition_type == "feedforward"
@@ -148,6 +156,16 @@ class MVDeepMDPLoss(LossModule):
             )
         if not beta >= 0:
             raise ValueError(f"beta must be >= 0, got {beta}")
+        if kl_balance is not None:
+            if not 0.0 <= kl_balance <= 1.0:
+                raise ValueError(f"kl_balance must be None or in [0, 1], got {kl_balance}")
+            if detach_next_posterior:
+                raise ValueError("kl_balance and detach_next_posterior=True both set the KL's gradient; choose one "
+                                 "(detach_next_posterior is kl_balance=1 without the next pass's graph)")
+            if model.is_mixture and feedforward:
+                raise ValueError("kl_balance needs closed-form KLs; the MoE feed-forward joint transition "
+                                 "(no_joint_gpoe with fusion=moe) uses a Monte-Carlo KL estimate")
+        self.kl_balance = None if kl_balance is None else float(kl_balance)
         self.model = model
         self.beta = float(beta)
         self.no_reward = bool(no_reward)
@@ -253,13 +271,13 @@ class MVDeepMDPLoss(LossModule):
                 diag.update({f"kl_{m}": kl_experts[i].mean() for i, m in enumerate(mods)})
             else:
                 kl_joint = self._mixture_ff_kl(s_t, s_n, action)
-                kl_v = diag_gaussian_kl(s_n.view_loc, s_n.view_scale, views[0], views[1])
+                kl_v = self._kl(s_n.view_loc, s_n.view_scale, views[0], views[1])
                 diag["kl_views"] = kl_v.mean()
                 diag.update({f"kl_{m}": kl_v[i].mean() for i, m in enumerate(mods)})
             prior_scale = None
         else:
             if views is not None:
-                kl_v = diag_gaussian_kl(s_n.view_loc, s_n.view_scale, views[0], views[1])  # [M, B]
+                kl_v = self._kl(s_n.view_loc, s_n.view_scale, views[0], views[1])  # [M, B]
                 diag.update({f"kl_{m}": kl_v[i].mean() for i, m in enumerate(mods)})
                 if self._views_in_objective:
                     out["loss_dynamics_views"] = self.beta * kl_v.mean()
@@ -267,7 +285,7 @@ class MVDeepMDPLoss(LossModule):
             prior = model.joint_prior(s_t, action, views)
             base = prior.base_dist
             prior_scale = base.scale
-            kl_joint = diag_gaussian_kl(s_n.joint_loc, s_n.joint_scale, base.loc, base.scale)  # [B]
+            kl_joint = self._kl(s_n.joint_loc, s_n.joint_scale, base.loc, base.scale)  # [B]
         out["loss_dynamics_joint"] = self.beta * kl_joint.mean()
         diag["kl_joint"] = kl_joint.mean()
 
@@ -306,13 +324,22 @@ class MVDeepMDPLoss(LossModule):
         diag = {k: v.detach() for k, v in diag.items()}
         return TensorDict({**out, **diag}, batch_size=[])
 
+    def _kl(self, loc_q, scale_q, loc_p, scale_p) -> torch.Tensor:
+        """``KL(q || p)`` (diagonal Gaussians, summed over the last dim), gradient split by ``kl_balance``."""
+        if self.kl_balance is None:
+            return diag_gaussian_kl(loc_q, scale_q, loc_p, scale_p)
+        a = self.kl_balance
+        train_prior = diag_gaussian_kl(loc_q.detach(), scale_q.detach(), loc_p, scale_p)
+        train_posterior = diag_gaussian_kl(loc_q, scale_q, loc_p.detach(), scale_p.detach())
+        return a * train_prior + (1.0 - a) * train_posterior
+
     def _mixture_kl(self, s_t, s_n, action, views) -> torch.Tensor | None:
         """Per-expert KLs ``[M, B]`` of eq. 4.15, or None for the feed-forward joint transition."""
         if self.no_joint_gpoe:
             return None
         q = self.model.fuse(s_n.view_loc, s_n.view_scale, s_n.view_embedding).experts.base_dist
         p = self.model.transition_fusion(*views).experts.base_dist
-        return diag_gaussian_kl(q.loc, q.scale, p.loc, p.scale)
+        return self._kl(q.loc, q.scale, p.loc, p.scale)
 
     def _mixture_ff_kl(self, s_t, s_n, action) -> torch.Tensor:
         """Stratified MC estimate of ``KL(q_MoE(z_{t+1}|X_{t+1}) || p_ff(z_{t+1}|z_t^joint, a))``, ``[B]``."""
@@ -354,6 +381,7 @@ def make_mvdeepmdp_updater(
     no_views: bool = False,
     no_joint_gpoe: bool | None = None,
     detach_next_posterior: bool = False,
+    kl_balance: float | None = None,
     lr: float = 3e-4,
     weight_decay: float = 0.01,
     sac_lr: float = 3e-4,
@@ -391,6 +419,7 @@ def make_mvdeepmdp_updater(
         no_views=no_views,
         no_joint_gpoe=no_joint_gpoe,
         detach_next_posterior=detach_next_posterior,
+        kl_balance=kl_balance,
     )
     loss.set_keys(z_joint=z_key)
     z_spec = Composite({z_key: Unbounded(shape=(model.latent_dim,))})

@@ -184,6 +184,42 @@ def test_next_posterior_graph_follows_the_objective():
     assert not detached.get(("next", "view_loc")).requires_grad and detached.get("view_loc").requires_grad
 
 
+@pytest.mark.parametrize("fusion", ["gpoe", "moe"])
+def test_kl_balance_keeps_the_value_and_splits_the_gradient(fusion):
+    """DreamerV2 KL balancing: same loss value as the KL as written; the gradient reaching the next-step
+    posterior is (1 - alpha) times, and the one reaching the transition (prior) alpha times, the as-written one."""
+    model, alpha = _model(fusion), 0.8
+    td = _represent(model, _batch())
+    posterior = [td.get(("next", k)) for k in ("view_loc", "view_scale", "joint_loc", "joint_scale")]
+    prior = list(model.transition.parameters())
+    grads, values = {}, {}
+    for balance in (None, alpha):
+        out = MVDeepMDPLoss(model, no_reward=True, kl_balance=balance)(td)
+        total = MVDeepMDPLoss.total(out)
+        values[balance] = total.detach()
+        grads[balance] = torch.autograd.grad(total, posterior + prior, retain_graph=True, allow_unused=True)
+    torch.testing.assert_close(values[alpha], values[None])
+    n = len(posterior)
+    checked = 0
+    for i, (plain, balanced) in enumerate(zip(grads[None], grads[alpha], strict=True)):
+        if plain is None:
+            continue
+        scale = (1 - alpha) if i < n else alpha
+        torch.testing.assert_close(balanced, scale * plain, rtol=1e-4, atol=1e-6)
+        checked += int(plain.abs().sum() > 0)
+    assert checked > n  # posterior and prior sides both received gradient
+
+
+def test_kl_balance_rejects_bad_values():
+    model = _model()
+    with pytest.raises(ValueError, match="kl_balance must be None or in"):
+        MVDeepMDPLoss(model, kl_balance=1.5)
+    with pytest.raises(ValueError, match="choose one"):
+        MVDeepMDPLoss(model, kl_balance=0.8, detach_next_posterior=True)
+    with pytest.raises(ValueError, match="Monte-Carlo"):
+        MVDeepMDPLoss(_model("moe", joint_transition="feedforward"), kl_balance=0.8)
+
+
 def test_loss_reads_the_representation_keys_only():
     model = _model()
     with pytest.raises(KeyError, match="representation"):

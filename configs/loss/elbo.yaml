@@ -21,3 +21,4 @@ actor_update_every: 2
 critic_trains_representation: true
 max_grad_norm: null
 log_std_mapping: softclamp # as the SAC presets: the tanh mapping starts at sigma 0.007 (no exploration)
+kl_balance: null           # null: the KL as written (both arguments); alpha in [0, 1]: DreamerV2 KL balancing
