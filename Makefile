@@ -45,7 +45,8 @@ CPU_SEED_JOBS ?= 3
 BASELINE_METHODS := straight_down random_search spiral_search pose_servo
 .PHONY: results-baselines-thesis results-baselines-realistic results-sac-state-thesis results-sac-state-realistic \
 	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-ch3-figures readme \
-	results-mvdeepmdp-gpoe-thesis results-mvdeepmdp-moe-thesis results-mvdeepmdp-gpoe-stopgrad-thesis
+	results-mvdeepmdp-gpoe-thesis results-mvdeepmdp-moe-thesis results-mvdeepmdp-gpoe-stopgrad-thesis \
+	results-mvdeepmdp-gpoe-klbalance-thesis results-mvdeepmdp-moe-klbalance-thesis results-kl-balance-probe
 
 results-baselines-thesis: setup
 	$(EXPERIMENT) baselines_thesis --methods $(BASELINE_METHODS) -- uncertainty=thesis eval.trials=100
@@ -69,6 +70,22 @@ results-mvdeepmdp-gpoe-stopgrad-thesis: setup
 		ablation=stop_gradient uncertainty=thesis
 results-mvdeepmdp-moe-thesis: setup
 	$(EXPERIMENT) mvdeepmdp_moe_thesis --seeds 0 --jobs 1 -- pipeline=mvdeepmdp_cpu fusion=moe uncertainty=thesis
+# The as-written KL collapses (results/mvdeepmdp_gpoe_thesis_unevaluated); DreamerV2 KL balancing keeps its value
+# and trains both arguments, the posterior 1/19 as hard as the prior (alpha 0.95, from the 3k-step probe).
+KL_BALANCE ?= 0.95
+results-mvdeepmdp-gpoe-klbalance-thesis: setup
+	$(EXPERIMENT) mvdeepmdp_gpoe_klbalance_thesis --seeds 0 --jobs 1 -- pipeline=mvdeepmdp_cpu fusion=gpoe \
+		uncertainty=thesis loss.kl_balance=$(KL_BALANCE)
+results-mvdeepmdp-moe-klbalance-thesis: setup
+	$(EXPERIMENT) mvdeepmdp_moe_klbalance_thesis --seeds 0 --jobs 1 -- pipeline=mvdeepmdp_cpu fusion=moe \
+		uncertainty=thesis loss.kl_balance=$(KL_BALANCE)
+# Short probe of the KL's gradient (3000 env steps, no evaluation): as written, balanced 0.8 / 0.95, stop-gradient.
+results-kl-balance-probe: setup
+	for a in 0.8 0.95; do $(PY) scripts/train.py pipeline=mvdeepmdp_cpu fusion=gpoe uncertainty=thesis \
+		loss.kl_balance=$$a train.total_env_steps=3000 train.log_every_env_steps=250 eval.trials=1 \
+		'eval.test_cases=[1]' eval.record_video=false progress=false hydra.run.dir=outputs/kl_probe/kl$$a || exit 1; \
+		mkdir -p results/kl_balance_probe/kl$$a && cp -r outputs/kl_probe/kl$$a/logs/mvdeepmdp_cpu/scalars/. \
+		results/kl_balance_probe/kl$$a/; done
 results-camera-resolution: setup
 	$(PY) scripts/camera_resolution.py --out results/camera_resolution
 readme: setup
