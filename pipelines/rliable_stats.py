@@ -1,0 +1,113 @@
+r"""Success aggregated over seeds x conditions with rliable (Agarwal et al. 2021, "Deep RL at the edge of the
+statistical precipice").
+
+Scores: one success rate in [0, 1] per (run, condition). A *run* is one replicate of a method (a training seed,
+or the single evaluation of a scripted baseline); a *condition* is one (part, board, test case). Each method gets
+a matrix ``[runs, conditions]``; every method must cover the same conditions (a comparison on different test
+sets would rank nothing).
+
+* IQM: mean of the middle 50 % of the pooled run x condition scores (``rliable.metrics.aggregate_iqm``);
+  mean: the plain mean (``aggregate_mean``).
+* 95 % CIs: stratified bootstrap (``rliable.library.get_interval_estimates``): within each condition the runs are
+  resampled with replacement, ``reps`` times, percentile interval. A method with one run has a zero-width CI:
+  its variability over seeds is unknown, and the reports say so.
+* Probability of improvement ``P(X > Y) = 1/K sum_k P(X_k > Y_k)`` with ``P(X_k > Y_k)`` the Mann-Whitney U
+  statistic over runs of condition ``k`` (ties count 1/2; ``metrics.probability_of_improvement``), with its CI.
+* Performance profile: fraction of run x condition scores ``> tau`` for ``tau`` in [0, 1], with bootstrap CIs.
+
+rliable is used as is; this module only arranges the project's evaluation rows into its score matrices.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+from rliable import library as rly
+from rliable import metrics
+
+__all__ = ["AGGREGATES", "aggregate", "improvement", "performance_profiles", "score_matrices"]
+
+#: name -> aggregate function of an ``[runs, conditions]`` matrix
+AGGREGATES = {"iqm": metrics.aggregate_iqm, "mean": metrics.aggregate_mean}
+
+
+def score_matrices(rows: Sequence[tuple[str, Mapping[str, Any]]], metric: str = "success_rate"
+                   ) -> tuple[dict[str, np.ndarray], list[tuple[str, str, int]]]:
+    """``({method: [runs, conditions]}, conditions)`` from ``(run, row)`` pairs (``readme_tables.experiment_rows``).
+
+    Conditions are sorted ``(part, board, test_case)``. Raises ValueError when a run lacks a condition that another
+    run or method has, or has it twice."""
+    cells: dict[str, dict[str, dict[tuple, float]]] = {}
+    for run, row in rows:
+        cond = (str(row["part"]), str(row["board"]), int(row["test_case"]))
+        by_run = cells.setdefault(str(row["method"]), {}).setdefault(str(run), {})
+        if cond in by_run:
+            raise ValueError(f"method {row['method']!r}, run {run!r}: two rows for condition {cond}")
+        by_run[cond] = float(row[metric])
+    if not cells:
+        raise ValueError("no evaluation rows to aggregate")
+    conditions = sorted({c for runs in cells.values() for by_run in runs.values() for c in by_run})
+    out = {}
+    for method, runs in cells.items():
+        for run, by_run in runs.items():
+            missing = [c for c in conditions if c not in by_run]
+            if missing:
+                raise ValueError(f"method {method!r}, run {run!r} lacks conditions {missing}: every run of every "
+                                 "method must be evaluated on the same (part, board, test case) set")
+        out[method] = np.array([[runs[r][c] for c in conditions] for r in sorted(runs)], dtype=float)
+    return out, conditions
+
+
+@contextmanager
+def _global_numpy_seed(seed: int) -> Iterator[None]:
+    """rliable 1.2 draws its bootstrap indices from numpy's global RNG (``StratifiedBootstrap.update_indices``
+    ignores ``random_state``), so reproducible intervals need that RNG seeded; its state is restored after."""
+    state = np.random.get_state()
+    np.random.seed(int(seed))
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
+def aggregate(scores: Mapping[str, np.ndarray], *, reps: int = 2000, seed: int = 0
+              ) -> dict[str, dict[str, Any]]:
+    """``{method: {"runs", "conditions", "<aggregate>": [point, ci_low, ci_high] for AGGREGATES}}``."""
+    names = list(AGGREGATES)
+
+    def func(x: np.ndarray) -> np.ndarray:
+        return np.array([AGGREGATES[n](x) for n in names])
+
+    with _global_numpy_seed(seed):
+        points, cis = rly.get_interval_estimates(dict(scores), func, reps=int(reps))
+    out = {}
+    for method, x in scores.items():
+        entry: dict[str, Any] = {"runs": int(x.shape[0]), "conditions": int(x.shape[1])}
+        for i, n in enumerate(names):
+            entry[n] = [float(points[method][i]), float(cis[method][0, i]), float(cis[method][1, i])]
+        out[method] = entry
+    return out
+
+
+def improvement(scores: Mapping[str, np.ndarray], reference: str, *, reps: int = 2000, seed: int = 0
+                ) -> dict[str, list[float]]:
+    """``{other: [P(reference > other), ci_low, ci_high]}`` for every other method."""
+    if reference not in scores:
+        raise KeyError(f"reference method {reference!r} not among {sorted(scores)}")
+    pairs = {m: (scores[reference], x) for m, x in scores.items() if m != reference}
+    if not pairs:
+        return {}
+    with _global_numpy_seed(seed):
+        points, cis = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=int(reps))
+    return {m: [float(np.squeeze(points[m])), float(np.squeeze(cis[m][0])), float(np.squeeze(cis[m][1]))]
+            for m in pairs}
+
+
+def performance_profiles(scores: Mapping[str, np.ndarray], taus: np.ndarray, *, reps: int = 2000, seed: int = 0
+                         ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """``(profiles {method: [len(taus)]}, cis {method: [2, len(taus)]})``: fraction of scores > tau."""
+    with _global_numpy_seed(seed):
+        return rly.create_performance_profile(dict(scores), np.asarray(taus), reps=int(reps))
