@@ -1,5 +1,10 @@
 r"""Image augmentations for sampled replay batches (DrQ, SVEA), as TorchRL transforms.
 
+RandomConv (SVEA's random convolution, Hansen, Su & Wang 2021 §5, after Lee et al. 2020): per sample ``i``
+and image key, a fresh kernel ``W_i ~ N(0, 1)^{C x C x 3 x 3}`` on the replicate-padded frame::
+
+    x' = round(255 * sigmoid(W_i * (x / 255)))       (same H x W, uint8; SVEA's ``augmentations.random_conv``)
+
 RandomShift (DrQ, Kostrikov, Yarats & Fergus 2020, §3.1): pad each frame by ``p`` pixels, repeating the
 border, and crop an ``H x W`` window at a uniformly drawn integer offset, independently per sample::
 
@@ -21,7 +26,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import TensorSpec
 from torchrl.envs.transforms import ObservationTransform
 
-__all__ = ["RandomShift", "shift_pad_for"]
+__all__ = ["RandomConv", "RandomShift", "shift_pad_for"]
 
 
 def shift_pad_for(image_size: int, *, pad_at_64: int = 4) -> int:
@@ -73,3 +78,40 @@ class RandomShift(ObservationTransform):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(pad={self.pad}, in_keys={self.in_keys})"
+
+
+class RandomConv(ObservationTransform):
+    """SVEA's random convolution of uint8 ``[*B, H, W, C]`` frames: one ``N(0, 1)`` 3x3 kernel per sample and
+    key (module docstring), replicate padding, sigmoid. A "strong" augmentation: SVEA feeds it to the critic
+    only (:class:`~peginsert.components.critic_views.CriticView`), never to the target.
+
+    Args:
+        in_keys: image keys to augment (SVEA: the observation's cameras, not the next observation's).
+        generator: optional ``torch.Generator`` for the kernels (default: torch's global RNG).
+    """
+
+    def __init__(self, in_keys: Sequence[NestedKey], *, generator: torch.Generator | None = None):
+        in_keys = [in_keys] if isinstance(in_keys, str) else list(in_keys)
+        if not in_keys:
+            raise ValueError("RandomConv: in_keys must name at least one image key")
+        super().__init__(in_keys=in_keys, out_keys=list(in_keys))
+        self.generator = generator
+
+    def _apply_transform(self, frames: torch.Tensor) -> torch.Tensor:
+        if frames.dtype != torch.uint8 or frames.ndim < 3:
+            raise TypeError(f"RandomConv expects uint8 frames [*B, H, W, C], got {frames.dtype} {tuple(frames.shape)}")
+        *batch, h, w, c = frames.shape
+        x = frames.reshape(-1, h, w, c).permute(0, 3, 1, 2).float() / 255.0
+        n = x.shape[0]
+        weights = torch.randn(n * c, c, 3, 3, generator=self.generator, device=frames.device)
+        # one grouped convolution: group i is sample i with its own C -> C kernel
+        padded = F.pad(x.reshape(1, n * c, h, w), (1, 1, 1, 1), mode="replicate")
+        out = torch.sigmoid(F.conv2d(padded, weights, groups=n)) * 255.0
+        out = out.round().clamp(0, 255).to(torch.uint8).reshape(n, c, h, w)
+        return out.permute(0, 2, 3, 1).reshape(*batch, h, w, c)
+
+    def transform_observation_spec(self, observation_spec: TensorSpec) -> TensorSpec:
+        return observation_spec  # same shape, dtype and bounds
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(in_keys={self.in_keys})"

@@ -26,7 +26,7 @@ from torchrl.modules import MLP, ConvNet
 from .fusion import ln_silu_mlp
 from .transforms import PixelScale
 
-__all__ = ["SpatialSoftmax", "ChannelLayerNorm", "ModalityEncoder", "MultimodalEncoder", "projection",
+__all__ = ["SpatialSoftmax", "ChannelLayerNorm", "ModalityEncoder", "MultimodalEncoder", "ProjectedEncoder", "projection",
            "gaussian_head", "spec_features", "make_multimodal_encoder", "THESIS_IMAGE_CHANNELS", "CPU_IMAGE_CHANNELS"]
 
 #: Filter sizes of the thesis CNN (§3.4).
@@ -175,6 +175,26 @@ class MultimodalEncoder(nn.Module):
         means, stds, embeddings = zip(*outs)
         embeddings = [p(e) for p, e in zip(self.embedding_projections.values(), embeddings)]
         return torch.stack(means), torch.stack(stds), torch.stack(embeddings)
+
+
+class ProjectedEncoder(nn.Module):
+    """DeepMDP / DBC latent (thesis §4.3): the concatenated embeddings ``[e_1 | ... | e_M]`` of a
+    :class:`MultimodalEncoder` "fed into the projection layer", ``z = tanh(LayerNorm(W [e_1 | ... | e_M] + b))``,
+    a deterministic ``[*B, latent_dim]`` latent. Same call convention as the wrapped encoder."""
+
+    def __init__(self, encoder: MultimodalEncoder, latent_dim: int) -> None:
+        super().__init__()
+        if encoder.latent_dim is not None:
+            raise ValueError("ProjectedEncoder projects concatenated embeddings: pass an encoder without latent_dim")
+        if int(latent_dim) < 1:
+            raise ValueError(f"latent_dim must be >= 1, got {latent_dim}")
+        self.encoder = encoder
+        self.projection = projection(encoder.out_features, int(latent_dim))
+        self.in_keys = list(encoder.in_keys)
+        self.out_features = int(latent_dim)
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return self.projection(self.encoder(*inputs))
 
 
 def spec_features(observation_spec, key: str, *, image: bool = False) -> int:

@@ -4,7 +4,10 @@ SAC runs on the features a *representation* module writes; auxiliary representat
 (MVDeepMDP's ELBO, and the next methods' losses) plug in beside it, each with its own optimizer.
 Per update ``n`` (counted from 1) on one sampled batch::
 
-    0. augment      optional Transform on the sampled batch (DrQ / SVEA plug in here; stored frames untouched)
+    0. augment      optional Transform on the sampled batch (DrQ / SVEA plug in here; stored frames untouched);
+                    with ``critic_views`` (components/critic_views.py) the critic sees several augmented copies of
+                    it, target averaged over the target views (DrQ K/M, SVEA alpha/beta); view 0 is then the batch
+                    of steps 3-4
     1. represent    representation(td): features of obs (with graph) and of ("next", obs) (no graph, unless
                     an objective needs the next-step graph, e.g. the ELBO without stop-gradient)
     2. critic       Alg. 7 line 12: L_Q = SACLoss.qvalue_v2_loss; backward; clip; critic optimizer step
@@ -36,7 +39,10 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import LossModule, SACLoss
 
+from .critic_views import CriticView, check_views, multiview_qvalue_loss
+
 __all__ = [
+    "CriticView",
     "NonFiniteLossError",
     "OffPolicyUpdater",
     "RepresentationObjective",
@@ -106,6 +112,10 @@ class OffPolicyUpdater:
             batch (e.g. :class:`TransitionRepresentation`), or None when the heads read observations.
         objectives: auxiliary representation losses, stepped in order after the critic.
         augmentation: callable on the sampled batch (a TorchRL Transform), applied first; None: none.
+        critic_views: None (one copy: ``SACLoss.qvalue_v2_loss``, the SAC / MVDeepMDP path) or
+            :class:`~peginsert.components.critic_views.CriticView` s, each a further augmentation of the
+            (augmented) batch with its weight in the critic loss and whether its next obs enters the averaged
+            target; view 0 feeds the objectives and the actor.
         actor_update_every: actor/alpha period (thesis: 2).
         critic_trains_representation: let the critic's gradient reach the representation.
         max_grad_norm: clip each optimizer's gradient norm to this (None: no clipping).
@@ -122,6 +132,7 @@ class OffPolicyUpdater:
         representation: TensorDictModuleBase | None = None,
         objectives: Sequence[RepresentationObjective] = (),
         augmentation: Callable[[TensorDictBase], TensorDictBase] | None = None,
+        critic_views: Sequence[CriticView] | None = None,
         actor_update_every: int = 2,
         critic_trains_representation: bool = True,
         max_grad_norm: float | None = None,
@@ -144,6 +155,7 @@ class OffPolicyUpdater:
         self.representation = representation
         self.objectives = list(objectives)
         self.augmentation = augmentation
+        self.critic_views = None if critic_views is None else check_views(critic_views)
         self.actor_update_every = int(actor_update_every)
         self.critic_trains_representation = bool(critic_trains_representation)
         self.max_grad_norm = max_grad_norm
@@ -189,13 +201,31 @@ class OffPolicyUpdater:
             self.representation(td)
         return td
 
-    def _represent_observation(self, batch: TensorDictBase) -> TensorDictBase:
-        """The actor's input: features of the observation only (the actor loss reads no next step), no graph."""
+    def _represent_observation(self, batch: TensorDictBase, *, grad: bool = False) -> TensorDictBase:
+        """Features of the observation only (the actor loss and a non-target critic view read no next step)."""
         td = batch.copy()
         rep = self.representation
-        with torch.no_grad():
+        if rep is None:
+            return td
+        with torch.set_grad_enabled(grad):
             (rep.module if isinstance(rep, TransitionRepresentation) else rep)(td)
         return td
+
+    def _critic_loss(self, sampled: TensorDictBase):
+        """(batch of steps 3-4, its represented td, L_Q, td_error) for one copy or for the critic views."""
+        if self.critic_views is None:
+            td = self.represent(sampled)
+            td_critic = td if self.critic_trains_representation or self.representation is None else td.detach()
+            loss_q, meta_q = self.loss.qvalue_v2_loss(td_critic)
+            return sampled, td, loss_q, meta_q["td_error"].detach()
+        batches = [v.augmentation(sampled.copy()) if v.augmentation is not None else sampled
+                   for v in self.critic_views]
+        tds = [self.represent(b) if v.target else self._represent_observation(b, grad=True)
+               for b, v in zip(batches, self.critic_views)]
+        tds_critic = tds if self.critic_trains_representation or self.representation is None else \
+            [td.detach() for td in tds]
+        loss_q, td_error = multiview_qvalue_loss(self.loss, tds_critic, self.critic_views)
+        return batches[0], tds[0], loss_q, td_error
 
     def _check_finite(self, values: Mapping[str, torch.Tensor], n: int, applied: list[str]) -> None:
         flags = torch.stack([torch.isfinite(v.detach()).all() for v in values.values()])
@@ -230,10 +260,7 @@ class OffPolicyUpdater:
         sampled = self.augmentation(batch.copy()) if self.augmentation is not None else batch
 
         # 1.-2. represent, critic (line 12)
-        td = self.represent(sampled)
-        td_critic = td if self.critic_trains_representation or self.representation is None else td.detach()
-        loss_q, meta_q = sac.qvalue_v2_loss(td_critic)
-        td_error = meta_q["td_error"].detach()
+        sampled, td, loss_q, td_error = self._critic_loss(sampled)
         self._check_finite({"loss_qvalue": loss_q}, n, applied)
         keep_graph = bool(self.objectives) and not self._critic_moves_representation
         # the critic's gradient on representation parameters owned by an objective waits for that step

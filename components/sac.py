@@ -37,8 +37,14 @@ from torch import nn
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
-from .encoders import THESIS_IMAGE_CHANNELS, make_multimodal_encoder, spec_features
-from .offpolicy_update import NonFiniteLossError, OffPolicyUpdater, TransitionRepresentation
+from .encoders import THESIS_IMAGE_CHANNELS, ProjectedEncoder, make_multimodal_encoder, spec_features
+from .offpolicy_update import (
+    CriticView,
+    NonFiniteLossError,
+    OffPolicyUpdater,
+    RepresentationObjective,
+    TransitionRepresentation,
+)
 
 __all__ = ["TanhBoundedNormalParams", "SACModules", "SACOptimizers", "NonFiniteLossError", "make_sac_modules",
            "make_sac_loss", "make_sac_optimizers", "make_sac_updater"]
@@ -112,6 +118,7 @@ class SACModules:
         policy: collection policy ``encoder -> actor`` (``actor`` alone without an encoder), on raw env
             tensordicts; it writes only ``action`` (+ ``loc``/``scale``/log-prob).
         feature_keys: what the heads read: ``[embedding_key]`` or the state keys.
+        observation_spec: the spec the modules were built from (augmentations size themselves from it).
     """
 
     encoder: TensorDictModule | None
@@ -121,6 +128,7 @@ class SACModules:
     feature_keys: list[str]
     action_spec: object
     embedding_key: str = "embedding"
+    observation_spec: object = None
 
 
 def make_sac_modules(
@@ -139,6 +147,7 @@ def make_sac_modules(
     use_encoder: bool = True,
     embedding_key: str = "embedding",
     encoder_kwargs: Mapping[str, object] | None = None,
+    latent_dim: int | None = None,
     device: torch.device | str | None = None,
 ) -> SACModules:
     """Encoder, actor, critics and collection policy; all sizes from the env's specs (raw: uint8 HWC cameras).
@@ -157,8 +166,12 @@ def make_sac_modules(
         net = make_multimodal_encoder(observation_spec, image_keys=image_keys, state_keys=state_keys,
                                       image_channels=image_channels, image_out=image_out, state_out=state_out,
                                       **dict(encoder_kwargs or {}))
+        if latent_dim is not None:
+            net = ProjectedEncoder(net, latent_dim)
         encoder = TensorDictModule(net, in_keys=net.in_keys, out_keys=[embedding_key])
         feature_keys, in_features = [embedding_key], net.out_features
+    elif latent_dim is not None:
+        raise ValueError(f"latent_dim={latent_dim} projects the encoder's embeddings: it needs use_encoder=True")
     elif image_keys or not state_keys:
         raise ValueError("use_encoder=False is for state-only SAC: pass image_keys=() and at least one state key")
     else:
@@ -184,7 +197,8 @@ def make_sac_modules(
             if m is not None:
                 m.to(device)
     return SACModules(encoder=encoder, actor=actor, qvalue_nets=qvalue_nets, policy=policy,
-                      feature_keys=list(feature_keys), action_spec=action_spec, embedding_key=embedding_key)
+                      feature_keys=list(feature_keys), action_spec=action_spec, embedding_key=embedding_key,
+                      observation_spec=observation_spec)
 
 
 def make_sac_loss(
@@ -294,16 +308,29 @@ def make_sac_updater(
     alpha_betas: Sequence[float] = (0.5, 0.999),
     actor_update_every: int = 2,
     max_grad_norm: float | None = None,
+    objectives: Sequence[RepresentationObjective] = (),
+    augmentation=None,
+    critic_views: Sequence[CriticView] | None = None,
 ) -> OffPolicyUpdater:
     """Loss + ``SoftUpdate(tau)`` + Adam optimisers in an :class:`OffPolicyUpdater` with the encoder as its
     representation (SAC is the core with no objective plugged in; the critic optimizer steps the encoder).
     ``naive=True``: the re-encoding composition, same schedule, benchmarks only (its encoder also receives
-    actor-loss gradients)."""
+    actor-loss gradients).
+
+    Plug-ins (DrQ, SVEA, PAD, DeepMDP, DBC build on this): ``augmentation`` / ``critic_views`` go to the core
+    unchanged; ``objectives`` are auxiliary losses on the encoder's features. An objective whose optimizer
+    holds the encoder's parameters owns them (the critic optimizer then steps the critic heads only and the
+    critic's encoder gradient is stepped with the objective's, Alg. 7 line 13)."""
     loss = make_sac_loss(modules, naive=naive, alpha_init=alpha_init, target_entropy=target_entropy, gamma=gamma,
                          loss_function=loss_function, fixed_alpha=fixed_alpha)
     target_updater = SoftUpdate(loss, tau=float(tau))
-    opts = make_sac_optimizers(loss, encoder=modules.encoder, lr=lr, alpha_lr=alpha_lr, alpha_betas=alpha_betas)
+    owned = {id(p) for o in objectives for g in o.optimizer.param_groups for p in g["params"]}
+    encoder = modules.encoder
+    if encoder is not None and any(id(p) in owned for p in encoder.parameters()):
+        encoder = None  # an objective's optimizer steps it
+    opts = make_sac_optimizers(loss, encoder=encoder, lr=lr, alpha_lr=alpha_lr, alpha_betas=alpha_betas)
     representation = None if naive or modules.encoder is None else TransitionRepresentation(modules.encoder)
     return OffPolicyUpdater(loss, critic_optimizer=opts.critic, actor_optimizer=opts.actor, alpha_optimizer=opts.alpha,
-                            target_updater=target_updater, representation=representation,
+                            target_updater=target_updater, representation=representation, objectives=objectives,
+                            augmentation=augmentation, critic_views=critic_views,
                             actor_update_every=actor_update_every, max_grad_norm=max_grad_norm)

@@ -1,5 +1,9 @@
 """The declarative `sac` pipeline: env + model + loss + buffer + collector + logger + evaluation.
 
+It also runs the representation learners that are plug-ins of SAC's updater (thesis §4.3): the `loss`
+group picks the factory (`drq`, `svea`, `pad`, `deepmdp`, `dbc`; components/augmented_sac.py, pad.py,
+deepmdp.py, dbc.py), called with the SAC modules as `loss/sac.yaml`'s is.
+
 Every object comes from its config group (`_target_` + `_partial_`); shapes come from the env specs
 at run time. Outputs go to the run directory: `logs/` (TorchRL CSV + TensorBoard), `checkpoints/`,
 `history.json` (the learning curve), `eval.csv`/`eval.md`/`eval.png` (all 7 test cases) and
@@ -121,8 +125,10 @@ def load_policy(cfg: DictConfig, checkpoint: str | Path) -> EvalPolicy:
 
 
 def checkpointed_modules(modules, updater) -> dict:
-    """What a SAC checkpoint holds: the loss (actor, critics, targets, log-alpha) and the encoder."""
+    """What a SAC checkpoint holds: the loss (actor, critics, targets, log-alpha), the encoder and each
+    representation objective's loss module under its name (PAD, DeepMDP, DBC heads; none for SAC, DrQ, SVEA)."""
     saved = {"loss": updater.loss}
     if modules.encoder is not None:
         saved["encoder"] = modules.encoder
+    saved.update({o.name: o.loss for o in getattr(updater, "objectives", ())})
     return saved
