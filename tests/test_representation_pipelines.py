@@ -18,8 +18,10 @@ TINY = ["progress=false", "collector=sync", "env.image_size=16", "model.image_ch
         "model.image_out=8", "model.state_out=8", "model.hidden=[16,16]", "buffer.batch_size=8",
         "train.learning_starts=100", "collector.init_random_frames=100", "train.log_every_env_steps=100",
         "report.baselines_dir=null", "logger.backends=[csv]"]
-METHODS = ["drq", "svea"]
-TARGETS = {"drq": "make_drq_updater", "svea": "make_svea_updater"}
+METHODS = ["drq", "svea", "deepmdp", "dbc"]
+TARGETS = {"drq": "make_drq_updater", "svea": "make_svea_updater", "deepmdp": "make_deepmdp_updater",
+           "dbc": "make_dbc_updater"}
+LOSS_TERM = {"drq": "loss_qvalue", "svea": "loss_qvalue", "deepmdp": "loss_transition", "dbc": "loss_bisimulation"}
 
 torch.set_num_threads(1)
 
@@ -46,10 +48,11 @@ def test_cpu_preset_trains_evaluates_and_resumes(tmp_path, method):
     summary = train(config(*overrides), tmp_path / "run")
     assert summary["env_steps"] == 200 and summary["updates"] == 11
     history = json.loads((tmp_path / "run" / "history.json").read_text())
-    assert any("loss/loss_qvalue" in row for row in history)
+    assert any(f"loss/{LOSS_TERM[method]}" in row for row in history)
     assert (tmp_path / "run" / "eval.csv").exists()
     # the checkpoint restores every module the method trains (objectives' heads included)
     _, loop, _ = build(config(*overrides, "eval.trials=0", "seed=5"), tmp_path / "other")
     with loop:
+        assert set(loop.modules) == {"loss", "encoder", *[o.name for o in loop.updater.objectives]}
         loop.resume(tmp_path / "run" / "checkpoints" / "last.pt")
         assert loop.updater.num_updates == 11
