@@ -17,7 +17,7 @@ CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 PRESETS = ["loss/sac.yaml", "loss/elbo.yaml", "model/sac.yaml", "model/mvdeepmdp.yaml", "fusion/gpoe.yaml"]
 # The representation learners' loss presets: their own keys here, the SAC keys inherited from loss/sac.yaml
 # (hydra defaults list) and forwarded by the factory's **sac_kwargs to make_sac_updater.
-PLUGINS = ["drq", "svea", "deepmdp", "dbc"]
+PLUGINS = ["drq", "svea", "pad", "deepmdp", "dbc"]
 PRESETS += [f"loss/{name}.yaml" for name in PLUGINS]
 
 

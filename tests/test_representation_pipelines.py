@@ -18,10 +18,11 @@ TINY = ["progress=false", "collector=sync", "env.image_size=16", "model.image_ch
         "model.image_out=8", "model.state_out=8", "model.hidden=[16,16]", "buffer.batch_size=8",
         "train.learning_starts=100", "collector.init_random_frames=100", "train.log_every_env_steps=100",
         "report.baselines_dir=null", "logger.backends=[csv]"]
-METHODS = ["drq", "svea", "deepmdp", "dbc"]
-TARGETS = {"drq": "make_drq_updater", "svea": "make_svea_updater", "deepmdp": "make_deepmdp_updater",
-           "dbc": "make_dbc_updater"}
-LOSS_TERM = {"drq": "loss_qvalue", "svea": "loss_qvalue", "deepmdp": "loss_transition", "dbc": "loss_bisimulation"}
+METHODS = ["drq", "svea", "pad", "deepmdp", "dbc"]
+TARGETS = {"drq": "make_drq_updater", "svea": "make_svea_updater", "pad": "make_pad_updater",
+           "deepmdp": "make_deepmdp_updater", "dbc": "make_dbc_updater"}
+LOSS_TERM = {"drq": "loss_qvalue", "svea": "loss_qvalue", "pad": "loss_inverse_dynamics", "deepmdp": "loss_transition",
+             "dbc": "loss_bisimulation"}
 
 torch.set_num_threads(1)
 
