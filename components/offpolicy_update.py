@@ -91,8 +91,9 @@ def sac_alpha_loss(loss: SACLoss, log_prob: torch.Tensor, tensordict: TensorDict
     """SACLoss' temperature loss reduced as ``SACLoss.forward`` does (priority weights included).
 
     One of the two private TorchRL uses of the project (``_maybe_get_priority_weight``, ``_reduce_loss``,
-    torchrl 0.14.1; the other: critic_views.multiview_qvalue_loss): TorchRL exposes ``alpha_loss`` unreduced. tests/test_offpolicy_update.py compares it
-    with ``SACLoss.forward`` so that an upgrade that breaks it fails loudly."""
+    torchrl 0.14.1; the other is critic_views.multiview_qvalue_loss): TorchRL exposes ``alpha_loss``
+    unreduced. tests/test_offpolicy_update.py compares it with ``SACLoss.forward`` so that an upgrade that
+    breaks it fails loudly."""
     weights = loss._maybe_get_priority_weight(tensordict)
     return loss._reduce_loss(loss.alpha_loss(log_prob), tensordict=tensordict, weights=weights)
 
