@@ -54,24 +54,41 @@ class InsertionTask(base.Task):
 
     # --- Algorithm 6 ------------------------------------------------------------------------------
     def initialize_episode(self, physics: InsertionPhysics) -> None:
+        # One generator in this order (grasp, disturbance, placement): the seeds' episodes depend on it.
         rng = self.random
+        self.draw_grasp(physics, rng)
+        pose = self.mdp.sample_initial_pose(rng, self.part.seat_depth)
+        self.draw_placement(physics, rng)
+        self.move_to(physics, pose)
+        self.steps = 0
+        self.outcome = Outcome(0.0, False, False, False, "")
+
+    # The steps of the reset, also run one by one by the simulated bridge cell (envs/bridge_sim.py).
+    def draw_grasp(self, physics: InsertionPhysics, rng: np.random.RandomState) -> None:
+        """Pick the part: the in-hand offset U(-g, g) (hidden) is drawn and applied to the held part."""
         g_xy, g_psi = self.grasp_noise_mm, self.grasp_noise_deg
         self.grasp_offset = np.array([rng.uniform(-g_xy, g_xy) if g_xy else 0.0,
                                       rng.uniform(-g_xy, g_xy) if g_xy else 0.0,
                                       rng.uniform(-g_psi, g_psi) if g_psi else 0.0])
+        self.apply_grasp(physics)
+
+    def apply_grasp(self, physics: InsertionPhysics) -> None:
         physics.set_grasp_offset(self.grasp_offset[0] * MM, self.grasp_offset[1] * MM,
                                  np.deg2rad(self.grasp_offset[2]))
-        pose = self.mdp.sample_initial_pose(rng, self.part.seat_depth)
-        # Drawn after the thesis cell's draws, and only when some uncertainty is on: seeds unchanged.
+
+    def draw_placement(self, physics: InsertionPhysics, rng: np.random.RandomState) -> None:
+        """The episode's hidden board placement error and sensor noise generators (only when some
+        uncertainty is on, so the thesis cell's seeds are unchanged)."""
         self._draws = EpisodeDraws.from_rng(self.uncertainty, rng)
         ex, ey, epsi = self._draws.target_error
         self.programmed_pos = self.target_pos + self.target_rot @ np.array([ex, ey, 0.0]) * MM
         self.programmed_rot = self.target_rot @ euler_to_mat(np.array([0.0, 0.0, np.deg2rad(epsi)]))
         physics.set_wrench_noise(self.uncertainty.wrench_noise_std, self._draws.wrench_rng)
+
+    def move_to(self, physics: InsertionPhysics, pose: Pose) -> None:
+        """Put the tool at rest at `pose`, a pose relative to the programmed target."""
         position, rotation = absolute_pose(self.programmed_pos, self.programmed_rot, pose)
         physics.teleport_tool(np.concatenate([position, mat_to_euler(rotation)]))
-        self.steps = 0
-        self.outcome = Outcome(0.0, False, False, False, "")
 
     def tool_pose(self, physics: InsertionPhysics) -> Pose:
         """The TCP relative to the programmed target (noise-free: the robot's own pose)."""
@@ -97,19 +114,30 @@ class InsertionTask(base.Task):
 
     # --- observation, reward, termination ---------------------------------------------------------
     def get_observation(self, physics: InsertionPhysics) -> collections.OrderedDict:
-        pose = self.tool_pose(physics)
-        twist = physics.tool_twist()
         obs = collections.OrderedDict()
-        noise = self._draws.pose_noise(self.uncertainty)  # one draw per observation, i.e. per agent step
-        obs["pose"] = (np.concatenate([pose.position, pose.rpy]) + noise).astype(np.float32)
-        rot = self.programmed_rot
-        obs["twist"] = np.concatenate([rot.T @ twist[:3] / MM, np.rad2deg(rot.T @ twist[3:])]).astype(np.float32)
-        wrench = physics.wrench()
-        obs["wrench"] = np.concatenate([wrench[:3], wrench[3:] / MM]).astype(np.float32)  # N, N mm
+        obs["pose"] = self.observe_pose(physics)
+        obs["twist"] = self.observe_twist(physics)
+        obs["wrench"] = self.observe_wrench(physics)
         if self.pixels:
             for name in CAMERAS:
-                obs[name] = np.ascontiguousarray(physics.render(*self.image_shape, camera_id=name))
+                obs[name] = self.observe_camera(physics, name)
         return obs
+
+    def observe_pose(self, physics: InsertionPhysics) -> np.ndarray:
+        pose = self.tool_pose(physics)
+        noise = self._draws.pose_noise(self.uncertainty)  # one draw per observation, i.e. per agent step
+        return (np.concatenate([pose.position, pose.rpy]) + noise).astype(np.float32)
+
+    def observe_twist(self, physics: InsertionPhysics) -> np.ndarray:
+        twist, rot = physics.tool_twist(), self.programmed_rot
+        return np.concatenate([rot.T @ twist[:3] / MM, np.rad2deg(rot.T @ twist[3:])]).astype(np.float32)
+
+    def observe_wrench(self, physics: InsertionPhysics) -> np.ndarray:
+        wrench = physics.wrench()
+        return np.concatenate([wrench[:3], wrench[3:] / MM]).astype(np.float32)  # N, N mm
+
+    def observe_camera(self, physics: InsertionPhysics, name: str) -> np.ndarray:
+        return np.ascontiguousarray(physics.render(*self.image_shape, camera_id=name))
 
     def get_reward(self, physics: InsertionPhysics) -> float:
         return self.outcome.reward
