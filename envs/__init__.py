@@ -14,7 +14,8 @@ __all__ = ["ENV_ID", "TEST_CASES", "BoardSpec", "InsertionMDP", "MDPConfig", "Pa
 
 
 def make_env(part="part1", board=None, test_case=None, pixels=True, image_size=64, seed=0, device="cpu",
-             grasp_noise_mm=None, grasp_noise_deg=None, **overrides):
+             grasp_noise_mm=None, grasp_noise_deg=None, backend="mujoco", address=None, token=None,
+             bridge_timeout_s=10.0, **overrides):
     """The insertion task as a TorchRL env.
 
     Args:
@@ -32,6 +33,12 @@ def make_env(part="part1", board=None, test_case=None, pixels=True, image_size=6
         pose_noise_mm, pose_noise_deg, wrench_noise_n, wrench_noise_nmm (overrides): Gaussian noise std of
             the `pose` observation (per agent step) and of the raw F/T reading (per control period, before
             the 25 Hz filter). All uncertainty draws are seeded by `seed`; 0 disables each.
+        backend: "mujoco" (the simulator in this process) or "bridge": the same MDP on this side of the
+            robot bridge's four XML-RPC calls (thesis §3.2.1), against a real cell or
+            `scripts/serve_cell.py`. `address` (http://HOST:PORT, default http://127.0.0.1:8765) and
+            `token` (default: $PEGINSERT_BRIDGE_TOKEN) locate the cell; `bridge_timeout_s` bounds each
+            call. The cell-side options (grasp noise, uncertainty, cameras, physics) are the cell's: they
+            are checked against what the cell reports, and a mismatch is an error.
         **overrides: MDP (`l_xy_mm`, `l_psi_deg`, `z_init_mm`, `max_steps`, `reward_alpha`, ...),
             admittance (`stiffness`, `damping_ratio`, `inertia`, `rate_hz`), sensor (`ft_cutoff_hz`),
             physics (`physics_timestep`, `friction`), cameras (`camera_tilt_deg`, ...), `curriculum`.
@@ -52,7 +59,24 @@ def make_env(part="part1", board=None, test_case=None, pixels=True, image_size=6
         grasp_noise_deg=DEFAULT_GRASP_NOISE_DEG if grasp_noise_deg is None else grasp_noise_deg,
         **overrides,
     )
-    return InsertionEnv(settings, seed=seed, device=device)
+    return InsertionEnv(settings, seed=seed, device=device,
+                        bridge=bridge_options(backend, address, token, bridge_timeout_s))
+
+
+BACKENDS = ("mujoco", "bridge")
+
+
+def bridge_options(backend, address, token, timeout_s):
+    """The `BridgeBackend` keyword arguments of `make_env`'s backend options (None: in-process)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {list(BACKENDS)}, got {backend!r}")
+    if backend == "mujoco":
+        if address is not None or token is not None:
+            raise ValueError("address and token are options of backend='bridge'; backend='mujoco' runs in-process")
+        return None
+    from peginsert.envs.bridge_protocol import DEFAULT_ADDRESS
+
+    return {"address": DEFAULT_ADDRESS if address is None else address, "token": token, "timeout_s": timeout_s}
 
 
 register_envs()

@@ -30,7 +30,8 @@ class InsertionGymEnv(gymnasium.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, part="part1", board=None, test_case=None, pixels=True, image_size=64, seed=None,
-                 grasp_noise_mm=None, grasp_noise_deg=None, render_mode=None, **overrides):
+                 grasp_noise_mm=None, grasp_noise_deg=None, render_mode=None, backend="mujoco", address=None,
+                 token=None, bridge_timeout_s=10.0, **overrides):
         use_headless_rendering()
         from dm_control.rl.control import PhysicsError
 
@@ -43,7 +44,15 @@ class InsertionGymEnv(gymnasium.Env):
             grasp_noise_deg=DEFAULT_GRASP_NOISE_DEG if grasp_noise_deg is None else grasp_noise_deg,
             **overrides,
         )
-        self._dm_env, self.task = build_dm_env(self.settings, seed=seed)
+        from peginsert.envs import bridge_options
+
+        bridge = bridge_options(backend, address, token, bridge_timeout_s)
+        if bridge is None:
+            self._dm_env, self.task = build_dm_env(self.settings, seed=seed)
+        else:  # the same MDP over the robot bridge (see make_env)
+            from peginsert.envs.bridge_backend import BridgeBackend
+
+            self._dm_env = self.task = BridgeBackend(self.settings, seed=seed, **bridge)
         self.render_mode = render_mode
         state = {k: spaces.Box(-np.inf, np.inf, (6,), np.float32) for k in ("pose", "twist", "wrench")}
         if pixels:
@@ -75,5 +84,13 @@ class InsertionGymEnv(gymnasium.Env):
         return dict(timestep.observation), float(timestep.reward), outcome.terminated, outcome.truncated, info
 
     def render(self):
+        if not hasattr(self._dm_env, "physics"):
+            raise RuntimeError("render() needs the in-process simulator; a bridge env shows the cameras in its "
+                               "observations (pixels=True)")
         return self._dm_env.physics.render(*self.settings.image_shape, camera_id="camera_0")
+
+    def close(self):
+        if hasattr(self._dm_env, "client"):
+            self._dm_env.close()  # frees the cell's control lock for another client
+        super().close()
 

@@ -27,10 +27,16 @@ class InsertionEnv(EnvBase):
     with pixels, `camera_0`, `camera_1` (uint8 H x W x 3); flags `success` and `unstable` (bool [1]).
     The action [dx, dy, dz, dpsi] in [-1, 1]^4 is scaled to +-2 mm and +-1 deg in the tool frame."""
 
-    def __init__(self, settings: EnvSettings, seed: int | None = 0, device: str | torch.device = "cpu"):
+    def __init__(self, settings: EnvSettings, seed: int | None = 0, device: str | torch.device = "cpu",
+                 bridge: dict | None = None):
         super().__init__(device=device, batch_size=())
         self.settings = settings
-        self._dm_env, self.task = build_dm_env(settings, seed=seed)
+        if bridge is None:
+            self._dm_env, self.task = build_dm_env(settings, seed=seed)
+        else:  # a robot bridge (`make_env(backend="bridge")`): the same MDP, run here over XML-RPC
+            from peginsert.envs.bridge_backend import BridgeBackend
+
+            self._dm_env = self.task = BridgeBackend(settings, seed=seed, **bridge)
         self._last_obs: dict[str, np.ndarray] | None = None
         observation = Composite(
             {key: Unbounded((6,), dtype=torch.float32, device=self.device) for key in STATE_KEYS},
@@ -98,3 +104,9 @@ class InsertionEnv(EnvBase):
 
     def _set_seed(self, seed: int | None) -> None:
         self.task._random = np.random.RandomState(seed)
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        backend = self.__dict__.get("_dm_env")
+        if backend is not None and type(backend).__name__ == "BridgeBackend" and not self.is_closed:
+            backend.close()  # frees the cell's control lock for another client
+        super().close(raise_if_closed=raise_if_closed)
