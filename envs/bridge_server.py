@@ -18,6 +18,7 @@ FAULT_TIMEOUT at the limit, and the cell holds its pose (no actions) from its en
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hmac
 import ipaddress
@@ -44,6 +45,7 @@ from peginsert.envs.bridge_protocol import (
 )
 
 log = logging.getLogger(__name__)
+DRAIN_BYTES = 1 << 20
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,7 +87,17 @@ class _Handler(BaseHTTPRequestHandler):
         log.debug("%s %s", self.address_string(), format % args)
 
     def _refuse(self, status: int, reason: str) -> None:
+        """An HTTP refusal; the connection is closed after it. A body of at most DRAIN_BYTES is read and
+        dropped first (closing with unread bytes makes the kernel reset the connection, and the client
+        might never see the status); a larger one is left unread."""
         self.server.count(f"http_{status}")
+        try:
+            declared = int(self.headers.get("Content-Length", "0"))
+        except ValueError:
+            declared = 0
+        if 0 < declared <= DRAIN_BYTES and "Transfer-Encoding" not in self.headers:
+            with contextlib.suppress(OSError):
+                self.rfile.read(declared)
         body = f"{status} {reason}\n".encode()
         self.send_response(status, reason)
         self.send_header("Content-Type", "text/plain")
