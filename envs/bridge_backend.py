@@ -21,11 +21,12 @@ from __future__ import annotations
 
 import collections
 import math
+import time
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from peginsert.envs.bridge_client import BridgeClient
+from peginsert.envs.bridge_client import BridgeBusy, BridgeClient
 from peginsert.envs.bridge_protocol import (
     CAMERA_FIELDS,
     STATE_FIELDS,
@@ -84,12 +85,12 @@ class BridgeBackend:
     """dm_env-style episodes of the insertion MDP on a bridge cell (see the module doc)."""
 
     def __init__(self, settings: EnvSettings, address: str, token: str | None = None, seed: int | None = 0,
-                 **client_options):
+                 handover_s: float = 2.0, **client_options):
         self.settings = settings
         self.mdp = InsertionMDP(settings.mdp, curriculum=settings.curriculum)
         self._random = np.random.RandomState(seed)
         self.client = BridgeClient(address, token, **client_options)
-        reply = self.client.get_observation(["cell"])
+        reply = self._take_control(handover_s)
         self.cell = reply["cell"]
         check_cell(settings, self.cell, self.client.address)
         self.simulated = bool(self.cell.get("simulated", False))
@@ -102,6 +103,18 @@ class BridgeBackend:
         self.steps = 0
         self.outcome = Outcome(0.0, False, False, False, "")
         self._robot: Pose | None = None
+
+    def _take_control(self, handover_s: float) -> dict:
+        """The first call; a cell still held by a client that just closed (another env of this process, a
+        probe env) is asked again for up to `handover_s`: the server frees it when it sees the close."""
+        deadline = time.monotonic() + handover_s
+        while True:
+            try:
+                return self.client.get_observation(["cell"])
+            except BridgeBusy:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)
 
     @property
     def random(self) -> np.random.RandomState:

@@ -13,9 +13,10 @@ optimizer), e.g. `peginsert.components.offpolicy_update.OffPolicyUpdater`.
 
 Lifetime: the loop owns the collector, whose actor processes start when it is built. `run()` (resume
 included) shuts them down on every way out: normal end, any exception, SIGTERM and Ctrl-C; `close()`
-and `with loop:` cover the time between building the loop and running it. SIGTERM / SIGINT during
-`run()` save a checkpoint at the next safe point (between batches or updates; at once while waiting
-for the actors), shut the actors down and raise `TrainingInterrupted`. A second signal stops at once
+and `with loop:` cover the time between building the loop and running it. An env that loses its
+connection inside `run()` (a robot bridge whose cell went away: a ConnectionError from the collector)
+saves a checkpoint and re-raises. SIGTERM / SIGINT during `run()` save a checkpoint at the next safe
+point (between batches or updates; at once while waiting for the actors), shut the actors down and raise `TrainingInterrupted`. A second signal stops at once
 without saving (the previous checkpoint stays intact: saves are atomic).
 """
 
@@ -294,8 +295,13 @@ class OffPolicyLoop:
         with tqdm(total=self.total_env_steps, initial=self.counters["env_steps"], desc="train",
                   disable=not self.progress, dynamic_ncols=True) as bar:
             while True:
-                with self._waiting_on_actors():
-                    data = next(iterator, None)
+                try:
+                    with self._waiting_on_actors():
+                        data = next(iterator, None)
+                except ConnectionError as err:  # a robot bridge lost its cell: keep what was learned, stop
+                    err.add_note(f"state saved to {self.save()} at env step {self.counters['env_steps']}; "
+                                 f"rerun with resume=auto once the cell answers again")
+                    raise
                 if data is None:  # the collector's total_frames are done
                     break
                 if not torch.isfinite(data.get("action")).all():
