@@ -69,6 +69,10 @@ def is_loopback(host: str) -> bool:
 
 class _Handler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"  # keep-alive: one connection per controlling client
+    # Headers and body leave in one write (flushed after each request), and without Nagle's delay: the
+    # headers alone in a first segment would wait ~40 ms on the peer's delayed ACK.
+    wbufsize = 1 << 16
+    disable_nagle_algorithm = True
     server_version = "peginsert-bridge"
     sys_version = ""
 

@@ -107,6 +107,6 @@ class InsertionEnv(EnvBase):
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         backend = self.__dict__.get("_dm_env")
-        if backend is not None and type(backend).__name__ == "BridgeBackend" and not self.is_closed:
-            backend.close()  # frees the cell's control lock for another client
+        if backend is not None and type(backend).__name__ == "BridgeBackend":
+            backend.close()  # frees the cell's control lock for another client (idempotent)
         super().close(raise_if_closed=raise_if_closed)

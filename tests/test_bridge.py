@@ -217,11 +217,13 @@ def test_evaluate_script_through_the_bridge_equals_in_process(tmp_path):
     cell = ["part=part1", "pixels=false", "grasp_noise_mm=0.5", "grasp_noise_deg=3.0", "target_error_mm=2.0",
             "target_error_deg=3.0", "pose_noise_mm=0.03", "pose_noise_deg=0.02", "wrench_noise_n=0.1",
             "wrench_noise_nmm=5.0", "camera_fovy_deg=30.0", "camera_tilt_deg=45.0"]
-    subprocess.run([*common, f"hydra.run.dir={tmp_path / 'local'}"], cwd=ROOT, env=env, check=True,
-                   capture_output=True)
+    def run(*args):
+        done = subprocess.run([*common, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, (done.stdout + done.stderr)[-3000:]
+
+    run(f"hydra.run.dir={tmp_path / 'local'}")
     with serve_cell(port, *cell, log=tmp_path / "serve.log"):
-        subprocess.run([*common, "+env.backend=bridge", f"+env.address=http://127.0.0.1:{port}",
-                        f"hydra.run.dir={tmp_path / 'bridge'}"], cwd=ROOT, env=env, check=True, capture_output=True)
+        run("+env.backend=bridge", f"+env.address=http://127.0.0.1:{port}", f"hydra.run.dir={tmp_path / 'bridge'}")
     local, bridge = (tmp_path / "local" / "eval.csv").read_bytes(), (tmp_path / "bridge" / "eval.csv").read_bytes()
     assert local.count(b"\n") == 4 and local == bridge
 
