@@ -90,3 +90,22 @@ results-bench: setup
 	$(PY) scripts/bench_env.py --json --uncertainty thesis | tail -1 > results/benchmarks/bench_env_thesis.json
 	$(PY) scripts/bench_env.py --json --uncertainty realistic | tail -1 > results/benchmarks/bench_env_realistic.json
 	$(PY) scripts/bench_eval.py --json | tail -1 > results/benchmarks/bench_eval.json
+# --- Robot bridge (issue 11): the figures the README quotes ------------------------------------------------
+.PHONY: bench-bridge hostile-input results-bridge-eval
+bench-bridge: setup
+	$(PY) scripts/bench_bridge.py --json
+hostile-input: setup
+	$(PY) scripts/hostile_input.py --json
+# scripts/evaluate.py in-process and through scripts/serve_cell.py (same seed, realistic cell): the two
+# eval.csv must be byte for byte equal.
+BRIDGE_PORT ?= 8765
+BRIDGE_EVAL := $(PY) scripts/evaluate.py policy=pose_servo eval.trials=10 eval.record_video=false eval.progress=false \
+	uncertainty=realistic
+results-bridge-eval: setup
+	$(BRIDGE_EVAL) hydra.run.dir=results/bridge/eval_in_process
+	$(PY) scripts/serve_cell.py --port $(BRIDGE_PORT) part=part1 pixels=false grasp_noise_mm=0.5 grasp_noise_deg=3.0 \
+		target_error_mm=2.0 target_error_deg=3.0 pose_noise_mm=0.03 pose_noise_deg=0.02 wrench_noise_n=0.1 \
+		wrench_noise_nmm=5.0 camera_fovy_deg=30.0 camera_tilt_deg=45.0 & server=$$!; sleep 15; \
+	$(BRIDGE_EVAL) +env.backend=bridge +env.address=http://127.0.0.1:$(BRIDGE_PORT) \
+		hydra.run.dir=results/bridge/eval_bridge; status=$$?; kill $$server; exit $$status
+	cmp results/bridge/eval_in_process/eval.csv results/bridge/eval_bridge/eval.csv && echo "eval.csv: bitwise equal"
