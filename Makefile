@@ -46,7 +46,7 @@ BASELINE_METHODS := straight_down random_search spiral_search pose_servo
 .PHONY: results-baselines-thesis results-baselines-realistic results-sac-state-thesis results-sac-state-realistic \
 	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-ch3-figures readme \
 	results-mvdeepmdp-gpoe-thesis results-mvdeepmdp-moe-thesis results-mvdeepmdp-gpoe-stopgrad-thesis \
-	results-mvdeepmdp-gpoe-klbalance-thesis results-mvdeepmdp-moe-klbalance-thesis results-kl-balance-probe
+	results-mvdeepmdp-gpoe-klbalance-thesis results-mvdeepmdp-moe-klbalance-thesis results-kl-balance-probe results-ch3-aggregate
 
 results-baselines-thesis: setup
 	$(EXPERIMENT) baselines_thesis --methods $(BASELINE_METHODS) -- uncertainty=thesis eval.trials=100
@@ -90,14 +90,21 @@ results-camera-resolution: setup
 	$(PY) scripts/camera_resolution.py --out results/camera_resolution
 readme: setup
 	$(PY) scripts/readme_tables.py
-# Fig. 3.12 / 3.14 / 3.15 for the first seed of each trained experiment (thesis: TC7 disturbance, z_init 40 mm).
-# EXPERIMENTS_FIG: the trained experiments whose seed0 run (outputs/experiments/<exp>/seed0) is drawn.
+# Fig. 3.12 / 3.14 / 3.15 for one seed of each trained experiment (thesis: TC7 disturbance, z_init 40 mm).
+# EXPERIMENTS_FIG: the trained experiments whose run outputs/experiments/<exp>/$(FIG_RUN) (its checkpoint) is drawn.
 EXPERIMENTS_FIG ?= sac_cpu_realistic sac_cpu_thesis
+FIG_RUN ?= seed0
 results-ch3-figures: setup
 	$(PY) scripts/ch3_figures.py --out results/chapter3/figures --figures 3.12 --search-test-case 3 --no-progress
 	for exp in $(EXPERIMENTS_FIG); do \
 		$(PY) scripts/ch3_figures.py --out results/$$exp/figures --figures 3.14 3.15 \
-			--run outputs/experiments/$$exp/seed0 --episodes 100 --test-case 7 --z-init-mm 40 --no-progress || exit 1; done
+			--run outputs/experiments/$$exp/$(FIG_RUN) --episodes 100 --test-case 7 --z-init-mm 40 --no-progress || exit 1; done
+# rliable aggregate over seeds x test cases (IQM / mean with 95 % stratified-bootstrap CIs, P(sac_cpu > method)).
+results-ch3-aggregate: setup
+	$(PY) scripts/aggregate_results.py --experiments baselines_realistic sac_state_realistic sac_cpu_realistic \
+		--reference sac_cpu --out results/aggregate_ch3_realistic
+	$(PY) scripts/aggregate_results.py --experiments baselines_thesis sac_state_thesis sac_cpu_thesis \
+		--reference sac_cpu --out results/aggregate_ch3_thesis
 # The chapter-3 report (tables, acceptance checks, Fig. 3.10 / 3.13 plots) from whatever results/ holds.
 results-chapter3: setup
 	$(PY) scripts/ch3_report.py --results results --out results/chapter3

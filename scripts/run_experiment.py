@@ -6,11 +6,19 @@
     # scripted baselines: one evaluation per method
     python scripts/run_experiment.py baselines_realistic --methods straight_down random_search spiral_search \
         pose_servo -- uncertainty=realistic eval.trials=100
+    # training, then the chapter-4 zero-shot scenarios of each run before the run counts as done
+    python scripts/run_experiment.py drq_cpu_realistic --seeds 0 1 2 --scenarios robustness transferability \
+        cross_domain -- pipeline=drq_cpu uncertainty=realistic
 
 Full run directories (checkpoints, logs) go to `outputs/experiments/<name>/<run>/`; `results/<name>/<run>/`
 receives only eval.csv, eval.md, eval.png, summary.json, history.csv and the resolved config.yaml, and
 `results/<name>/eval.csv` the rows of every run with a `run` column (the seed or the method). The Makefile
 targets `results-*` call this script with the commands that produced the committed results.
+
+With `--scenarios`, a training run goes on, in the same job slot, to `scripts/transfer_eval.py` on its own
+checkpoint (`<run>/transfer/<scenario>/eval.csv` and `transfer.md`, kept under `results/<name>/<run>/transfer/`),
+so no result needs the checkpoint to outlive the machine. A run counts as committed only with every requested
+scenario's file; a run trained but not yet evaluated on them resumes with the evaluation alone.
 """
 
 from __future__ import annotations
@@ -30,7 +38,7 @@ KEPT_FILES = ("eval.csv", "eval.md", "eval.png", "summary.json", "report.md")
 
 
 def run_commands(name: str, args: argparse.Namespace) -> list[tuple[str, list[str], Path]]:
-    """(run label, command, run directory) of every run of the experiment."""
+    """(run label, main command, run directory) of every run of the experiment."""
     out = ROOT / "outputs" / "experiments" / name
     overrides = list(args.overrides)
     if args.methods:
@@ -44,24 +52,41 @@ def run_commands(name: str, args: argparse.Namespace) -> list[tuple[str, list[st
     return runs
 
 
-def finished(run_dir: Path, evaluation_only: bool) -> bool:
+def scenario_command(run_dir: Path, scenarios: list[str], trials: int) -> list[str]:
+    """The zero-shot scenario evaluation of one trained run (scripts/transfer_eval.py, on its checkpoint)."""
+    return [sys.executable, str(ROOT / "scripts" / "transfer_eval.py"), str(run_dir), "--scenarios", *scenarios,
+            "--trials", str(trials), "--no-progress"]
+
+
+def scenarios_done(folder: Path, scenarios: list[str]) -> bool:
+    return all((folder / "transfer" / s / "eval.csv").exists() for s in scenarios)
+
+
+def finished(run_dir: Path, evaluation_only: bool, scenarios: list[str] = ()) -> bool:
     """A run is complete once its last file is written: eval.csv (evaluations) or summary.json (training,
-    written after the final evaluation). Complete runs are only collected again, never rerun."""
-    return (run_dir / ("eval.csv" if evaluation_only else "summary.json")).exists()
+    written after the final evaluation), and every requested scenario's eval.csv. Complete runs are only
+    collected again, never rerun."""
+    trained = (run_dir / ("eval.csv" if evaluation_only else "summary.json")).exists()
+    return trained and scenarios_done(run_dir, list(scenarios))
 
 
-def committed(results_dir: Path, evaluation_only: bool) -> bool:
+def committed(results_dir: Path, evaluation_only: bool, scenarios: list[str] = ()) -> bool:
     """The run's files are already under results/ (e.g. committed by an earlier session whose outputs/
     are gone): it is skipped, so a sweep continues on a fresh machine."""
-    return finished(results_dir, evaluation_only) and (results_dir / "eval.csv").exists()
+    return finished(results_dir, evaluation_only, scenarios) and (results_dir / "eval.csv").exists()
 
 
 def collect(run_dir: Path, dest: Path) -> None:
-    """Copy the small files of one finished run into `dest`."""
+    """Copy the small files of one finished run into `dest` (with its scenario tables, if any)."""
     dest.mkdir(parents=True, exist_ok=True)
     for file in KEPT_FILES:
         if (run_dir / file).exists():
             shutil.copy2(run_dir / file, dest / file)
+    transfer = run_dir / "transfer"
+    for file in [*transfer.glob("*/eval.csv"), *transfer.glob("transfer.md")]:
+        target = dest / file.relative_to(run_dir)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(file, target)
     config = run_dir / ".hydra" / "config.yaml"
     if config.exists():
         shutil.copy2(config, dest / "config.yaml")
@@ -99,36 +124,59 @@ def main() -> None:
     kind.add_argument("--seeds", type=int, nargs="+", help="train one run per seed (scripts/train.py)")
     kind.add_argument("--methods", nargs="+", help="evaluate one scripted policy per name (scripts/evaluate.py)")
     parser.add_argument("--jobs", type=int, default=1, help="runs at the same time (default 1)")
+    parser.add_argument("--scenarios", nargs="+", default=[], metavar="SCENARIO",
+                        help="training runs: zero-shot scenarios (scripts/transfer_eval.py) each run evaluates "
+                             "before it counts as done: robustness transferability cross_domain")
+    parser.add_argument("--scenario-trials", type=int, default=100, help="trials per scenario cell (default 100)")
     argv = sys.argv[1:]
     split = argv.index("--") if "--" in argv else len(argv)
     args = parser.parse_args(argv[:split])
     args.overrides = argv[split + 1:]  # hydra overrides shared by every run
     if args.jobs < 1:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
+    if args.scenarios and args.methods:
+        parser.error("--scenarios evaluates trained runs' checkpoints; the scripted --methods have none")
+    from peginsert.pipelines.transfer import SCENARIOS
+
+    unknown = sorted(set(args.scenarios) - set(SCENARIOS))
+    if unknown:
+        parser.error(f"unknown scenario(s) {unknown}; choose from {sorted(SCENARIOS)}")
     runs = run_commands(args.name, args)
     results = ROOT / "results" / args.name
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    evaluation_only = bool(args.methods)
-    kept = [run for run in runs if committed(results / run[0], evaluation_only)]
+    evaluation_only, scenarios = bool(args.methods), list(args.scenarios)
+    kept = [run for run in runs if committed(results / run[0], evaluation_only, scenarios)]
     for label, _, _ in kept:
         print(f"[{args.name}] {label} already in {results / label}: skipped", flush=True)
-    done = [run for run in runs if run not in kept and finished(run[2], evaluation_only)]
+    done = [run for run in runs if run not in kept and finished(run[2], evaluation_only, scenarios)]
     for label, _, run_dir in done:
         collect(run_dir, results / label)
         print(f"[{args.name}] {label} already complete -> {results / label}", flush=True)
-    pending, active, failed = [run for run in runs if run not in done and run not in kept], [], []
+    # each pending run is a queue of commands run one after the other in one job slot
+    pending = []
+    for label, cmd, run_dir in runs:
+        if (label, cmd, run_dir) in kept or (label, cmd, run_dir) in done:
+            continue
+        steps = [] if finished(run_dir, evaluation_only) else [cmd]
+        if scenarios:
+            steps.append(scenario_command(run_dir, scenarios, args.scenario_trials))
+        pending.append((label, run_dir, steps))
+    active, failed = [], []
     start = time.time()
+
+    def launch(label: str, run_dir: Path, steps: list[list[str]]) -> None:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        log = (run_dir / "experiment.log").open("a")
+        print(f"[{args.name}] start {label}: {' '.join(steps[0])}", flush=True)
+        proc = subprocess.Popen(steps[0], cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+        active.append((label, run_dir, steps[1:], proc, log))
+
     while pending or active:
         while pending and len(active) < args.jobs:
-            label, cmd, run_dir = pending.pop(0)
-            run_dir.mkdir(parents=True, exist_ok=True)
-            log = (run_dir / "experiment.log").open("a")
-            print(f"[{args.name}] start {label}: {' '.join(cmd)}", flush=True)
-            active.append((label, run_dir, subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log,
-                                                             stderr=subprocess.STDOUT), log))
+            launch(*pending.pop(0))
         time.sleep(5)
         for item in list(active):
-            label, run_dir, proc, log = item
+            label, run_dir, rest, proc, log = item
             if proc.poll() is None:
                 continue
             active.remove(item)
@@ -138,6 +186,9 @@ def main() -> None:
                 failed.append(label)
                 print(f"[{args.name}] {label} FAILED (exit {proc.returncode}) after {minutes:.1f} min; "
                       f"see {run_dir / 'experiment.log'}", flush=True)
+                continue
+            if rest:
+                launch(label, run_dir, rest)
                 continue
             collect(run_dir, results / label)
             print(f"[{args.name}] {label} done after {minutes:.1f} min -> {results / label}", flush=True)

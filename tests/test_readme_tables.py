@@ -185,3 +185,16 @@ def test_the_repo_readme_agrees_with_results():
     for block in blocks:
         assert (ROOT / "results" / block.name).is_dir(), f"README block {block.name!r} has no results/{block.name}/"
     assert check(ROOT / "README.md", ROOT / "results") == "", "run python scripts/readme_tables.py"
+
+
+def test_an_aggregate_folder_is_included_from_its_table(results, tmp_path):
+    agg = results / "aggregate_x"
+    agg.mkdir()
+    (agg / "table.md").write_text("| Method | IQM |\n|---|---|\n| A | 90 [80, 95] |\n")
+    readme = tmp_path / "README.md"
+    readme.write_text("Head\n<!-- results:aggregate_x -->\nstale\n<!-- /results:aggregate_x -->\n")
+    assert update(readme, results)
+    assert readme.read_text().splitlines()[3:] == ["", "| Method | IQM |", "|---|---|", "| A | 90 [80, 95] |",
+                                                   "<!-- /results:aggregate_x -->"]
+    (agg / "table.md").write_text("| Method | IQM |\n|---|---|\n| A | 91 [80, 95] |\n")
+    assert "+| A | 91 [80, 95] |" in check(readme, results)

@@ -25,6 +25,15 @@ def run_experiment(tmp_path, monkeypatch):
         "run = Path(args['hydra.run.dir']); run.mkdir(parents=True, exist_ok=True)\n"
         "(run / 'eval.csv').write_text('test_case,success_rate\\n1,0.5\\n')\n"
         "(run / 'summary.json').write_text(json.dumps({'seed': int(args['seed'])}))\n")
+    # A stand-in for scripts/transfer_eval.py: one eval.csv per scenario under <run>/transfer/.
+    (tmp_path / "scripts" / "transfer_eval.py").write_text(
+        "import sys\nfrom pathlib import Path\n"
+        "run = Path(sys.argv[1]); i = sys.argv.index('--scenarios'); j = sys.argv.index('--trials')\n"
+        "assert (run / 'summary.json').exists(), 'evaluated before training finished'\n"
+        "for s in sys.argv[i + 1:j]:\n"
+        "    (run / 'transfer' / s).mkdir(parents=True, exist_ok=True)\n"
+        "    (run / 'transfer' / s / 'eval.csv').write_text(f'scenario,trials\\n{s},{sys.argv[j + 1]}\\n')\n"
+        "(run / 'transfer' / 'transfer.md').write_text('tables')\n")
     return module
 
 
@@ -58,3 +67,45 @@ def test_finished_outputs_are_collected_not_rerun(run_experiment, tmp_path, monk
     out = capsys.readouterr().out
     assert "seed0 already complete" in out and "start seed0" not in out
     assert (tmp_path / "results" / "exp" / "seed0" / "eval.csv").read_text().endswith("1,0.25\n")
+
+
+def test_scenarios_run_after_training_and_are_collected(run_experiment, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0", "--scenarios", "robustness",
+                                      "cross_domain", "--scenario-trials", "7"])
+    run_experiment.main()
+    out = capsys.readouterr().out
+    assert out.index("train.py") < out.index("transfer_eval.py")
+    seed0 = tmp_path / "results" / "exp" / "seed0"
+    assert (seed0 / "transfer" / "robustness" / "eval.csv").read_text() == "scenario,trials\nrobustness,7\n"
+    assert (seed0 / "transfer" / "cross_domain" / "eval.csv").exists()
+    assert (seed0 / "transfer" / "transfer.md").read_text() == "tables"
+
+
+def test_a_run_committed_without_its_scenarios_is_not_skipped(run_experiment, tmp_path, monkeypatch, capsys):
+    results = tmp_path / "results" / "exp"
+    _commit(results, "seed0", "1.0")
+    run_dir = tmp_path / "outputs" / "experiments" / "exp" / "seed0"  # trained, scenarios not evaluated
+    run_dir.mkdir(parents=True)
+    (run_dir / "eval.csv").write_text("test_case,success_rate\n1,0.75\n")
+    (run_dir / "summary.json").write_text("{}")
+    monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0", "--scenarios", "robustness"])
+    run_experiment.main()
+    out = capsys.readouterr().out
+    assert "already in" not in out and "train.py" not in out and "transfer_eval.py" in out
+    assert (results / "seed0" / "transfer" / "robustness" / "eval.csv").exists()
+    assert (results / "seed0" / "eval.csv").read_text().endswith("1,0.75\n")
+    # now complete: a rerun skips it
+    run_experiment.main()
+    assert "seed0 already in" in capsys.readouterr().out
+
+
+def test_unknown_scenario_and_scenarios_for_baselines_are_refused(run_experiment, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0", "--scenarios", "moon"])
+    with pytest.raises(SystemExit):
+        run_experiment.main()
+    assert "unknown scenario(s) ['moon']" in capsys.readouterr().err
+    monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--methods", "pose_servo", "--scenarios",
+                                      "robustness"])
+    with pytest.raises(SystemExit):
+        run_experiment.main()
+    assert "scripted --methods have none" in capsys.readouterr().err
