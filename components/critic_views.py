@@ -17,9 +17,8 @@ One view with weight 1 is ``SACLoss.qvalue_v2_loss`` (the updater then takes its
 ``test_one_view_equals_sac_qvalue_loss`` checks the two agree bitwise). The priorities' ``td_error`` is the
 loss-weighted mean over views of ``max_j |Q_j(z_v, a) - ybar|``.
 
-TorchRL exposes the critic loss with its own target only; the target and the ensemble evaluation are
-SACLoss' private ``_compute_target_v2`` / ``_vmap_qnetworkN0`` (torchrl 0.14.1), used here and nowhere else,
-and guarded by that test.
+TorchRL exposes the critic loss with its own target only; the target and the ensemble evaluation come from
+:mod:`.sac_private`, the one wrapper of SACLoss' private members, guarded by that test.
 """
 
 from __future__ import annotations
@@ -31,6 +30,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.objectives import SACLoss
 from torchrl.objectives.utils import distance_loss
+
+from .sac_private import critic_predictions, critic_target, priority_weight, reduce_loss
 
 __all__ = ["CriticView", "check_views", "multiview_qvalue_loss"]
 
@@ -65,29 +66,23 @@ def check_views(views: Sequence[CriticView]) -> list[CriticView]:
     return views
 
 
-def _predict(loss: SACLoss, td: TensorDictBase) -> torch.Tensor:
-    """``Q_j(z, a)`` of every critic, ``[num_q, B]`` (as ``qvalue_v2_loss`` computes it)."""
-    out = loss._vmap_qnetworkN0(td.select(*loss.qvalue_network.in_keys, strict=False), loss.qvalue_network_params)
-    return out.get(loss.tensor_keys.state_action_value).squeeze(-1)
-
-
 def multiview_qvalue_loss(loss: SACLoss, tds: Sequence[TensorDictBase],
                           views: Sequence[CriticView]) -> tuple[torch.Tensor, torch.Tensor]:
     """``(L_Q, td_error [B])`` over the represented views ``tds`` (module docstring); priority weights of the
     sampled batch (``priority_weight``, view 0) weight every term, as in ``qvalue_v2_loss``."""
     if len(tds) != len(views):
         raise ValueError(f"got {len(tds)} represented views for {len(views)} CriticViews")
-    priority = loss._maybe_get_priority_weight(tds[0])
-    targets = [loss._compute_target_v2(td) for td, v in zip(tds, views) if v.target]
+    priority = priority_weight(loss, tds[0])
+    targets = [critic_target(loss, td) for td, v in zip(tds, views) if v.target]
     target = targets[0] if len(targets) == 1 else torch.stack(targets).mean(0)
     total, error, weight_sum = None, None, 0.0
     for td, view in zip(tds, views):
         w = float(view.weight)
         if w == 0:
             continue  # a target-only view (DrQ with K > M)
-        pred = _predict(loss, td)
+        pred = critic_predictions(loss, td)
         term = distance_loss(pred, target.expand_as(pred), loss_function=loss.loss_function).sum(0)
-        term = loss._reduce_loss(term, tensordict=td, weights=priority)
+        term = reduce_loss(loss, term, td, priority)
         err = (pred - target).abs().detach().max(0)[0]
         total = w * term if total is None else total + w * term
         error = w * err if error is None else error + w * err

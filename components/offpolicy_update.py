@@ -40,6 +40,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import LossModule, SACLoss
 
 from .critic_views import CriticView, check_views, multiview_qvalue_loss
+from .sac_private import priority_weight, reduce_loss
 
 __all__ = [
     "CriticView",
@@ -90,12 +91,10 @@ class RepresentationObjective:
 def sac_alpha_loss(loss: SACLoss, log_prob: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:
     """SACLoss' temperature loss reduced as ``SACLoss.forward`` does (priority weights included).
 
-    One of the two private TorchRL uses of the project (``_maybe_get_priority_weight``, ``_reduce_loss``,
-    torchrl 0.14.1; the other is critic_views.multiview_qvalue_loss): TorchRL exposes ``alpha_loss``
-    unreduced. tests/test_offpolicy_update.py compares it with ``SACLoss.forward`` so that an upgrade that
-    breaks it fails loudly."""
-    weights = loss._maybe_get_priority_weight(tensordict)
-    return loss._reduce_loss(loss.alpha_loss(log_prob), tensordict=tensordict, weights=weights)
+    TorchRL exposes ``alpha_loss`` unreduced; the reduction comes from :mod:`.sac_private` (the one wrapper
+    of private TorchRL members). tests/test_offpolicy_update.py compares it with ``SACLoss.forward`` so that
+    an upgrade that breaks it fails loudly."""
+    return reduce_loss(loss, loss.alpha_loss(log_prob), tensordict, priority_weight(loss, tensordict))
 
 
 def _params(optimizer: torch.optim.Optimizer | None) -> list[torch.Tensor]:

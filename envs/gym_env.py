@@ -61,6 +61,7 @@ class InsertionGymEnv(gymnasium.Env):
         self.observation_space = spaces.Dict(state)
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
         self._last_obs = None
+        self._episode_over = True  # step() needs a reset() first
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -68,18 +69,25 @@ class InsertionGymEnv(gymnasium.Env):
             self.task._random = np.random.RandomState(seed)
         obs = self._dm_env.reset().observation
         self._last_obs = obs
+        self._episode_over = False
         return dict(obs), {"is_success": False}
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float64)
         if not np.all(np.isfinite(action)):
             raise ValueError(f"action must be finite (no NaN/inf), got {action.tolist()}")
+        if self._episode_over:
+            # dm_control would silently start a new episode here (and return no reward)
+            raise RuntimeError("step() called with no episode running: call reset() first (the last episode "
+                               "was terminated or truncated, or reset() was never called)")
         try:
             timestep = self._dm_env.step(np.clip(action, -1.0, 1.0))
         except self._physics_error as err:
+            self._episode_over = True
             return dict(self._last_obs), 0.0, False, True, {"is_success": False, "unstable": True, "error": str(err)}
         self._last_obs = timestep.observation
         outcome = self.task.outcome
+        self._episode_over = bool(outcome.terminated or outcome.truncated)
         info = {"is_success": outcome.success, "unstable": False, "reason": outcome.reason}
         return dict(timestep.observation), float(timestep.reward), outcome.terminated, outcome.truncated, info
 

@@ -68,6 +68,7 @@ def _plots(scores: dict, summary: dict, out_dir: Path) -> None:
         ax.set_xlabel(f"{name.upper() if name == 'iqm' else 'Mean'} success [%]")
         ax.grid(axis="x", alpha=0.3)
     axes[0].set_yticks(range(len(methods)), [_label(m) for m in methods])
+    axes[0].invert_yaxis()  # best first, at the top
     save_figure(fig, out_dir / "intervals.png")
 
     profiles, cis = performance_profiles(scores, TAUS, reps=summary["reps"], seed=summary["seed"])

@@ -5,6 +5,7 @@ import subprocess
 import sys
 import textwrap
 
+import numpy as np
 import pytest
 
 from peginsert.envs.factory import make_settings
@@ -58,3 +59,25 @@ def test_invalid_physical_settings_are_rejected_by_name(option, value):
 def test_valid_physical_settings_pass():
     settings = make_settings(friction=0.0, physics_timestep=0.001, ft_cutoff_hz=10.0, camera_fovy_deg=30.0)
     assert (settings.friction, settings.physics_timestep, settings.ft_cutoff_hz) == (0.0, 0.001, 10.0)
+
+
+def test_step_after_the_episode_ended_asks_for_reset():
+    """dm_control would silently start a new episode (reward None); the front-end refuses instead."""
+    import gymnasium as gym
+
+    import peginsert.envs  # noqa: F401  (registers the id)
+
+    env = gym.make("peginsert/Insertion-v0", pixels=False)
+    env.reset(seed=0)
+    for steps in range(1, 201):
+        _, reward, terminated, truncated, _ = env.step(np.array([1.0, 0.0, 0.0, 0.0], dtype=np.float32))
+        assert isinstance(reward, float)
+        if terminated or truncated:
+            break
+    assert terminated or truncated, "an episode must end within 200 steps"
+    with pytest.raises(RuntimeError, match="call reset\\(\\) first"):
+        env.step(np.zeros(4, dtype=np.float32))
+    env.reset(seed=1)
+    _, reward, *_ = env.step(np.zeros(4, dtype=np.float32))  # a new episode steps again
+    assert np.isfinite(reward)
+    env.close()
