@@ -69,7 +69,7 @@ def test_step_after_the_episode_ended_asks_for_reset():
 
     env = gym.make("peginsert/Insertion-v0", pixels=False)
     env.reset(seed=0)
-    for steps in range(1, 201):
+    for _ in range(200):
         _, reward, terminated, truncated, _ = env.step(np.array([1.0, 0.0, 0.0, 0.0], dtype=np.float32))
         assert isinstance(reward, float)
         if terminated or truncated:
