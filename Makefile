@@ -46,7 +46,8 @@ BASELINE_METHODS := straight_down random_search spiral_search pose_servo
 .PHONY: results-baselines-thesis results-baselines-realistic results-sac-state-thesis results-sac-state-realistic \
 	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-ch3-figures readme \
 	results-mvdeepmdp-gpoe-thesis results-mvdeepmdp-moe-thesis results-mvdeepmdp-gpoe-stopgrad-thesis \
-	results-mvdeepmdp-gpoe-klbalance-thesis results-mvdeepmdp-moe-klbalance-thesis results-kl-balance-probe results-ch3-aggregate
+	results-mvdeepmdp-gpoe-klbalance-thesis results-mvdeepmdp-moe-klbalance-thesis results-kl-balance-probe results-ch3-aggregate \
+	results-mvdeepmdp-diagnostics
 
 results-baselines-thesis: setup
 	$(EXPERIMENT) baselines_thesis --methods $(BASELINE_METHODS) -- uncertainty=thesis eval.trials=100
@@ -79,6 +80,12 @@ results-mvdeepmdp-gpoe-klbalance-thesis: setup
 results-mvdeepmdp-moe-klbalance-thesis: setup
 	$(EXPERIMENT) mvdeepmdp_moe_klbalance_thesis --seeds 0 --jobs 1 -- pipeline=mvdeepmdp_cpu fusion=moe \
 		uncertainty=thesis loss.kl_balance=$(KL_BALANCE)
+# Training diagnostics (rolling success, KLs, encoder stds, gPoE weights) of every MVDeepMDP result.
+results-mvdeepmdp-diagnostics: setup
+	for h in results/mvdeepmdp_*/seed*/history.csv; do $(PY) scripts/plot_history.py $$h \
+		--panel "rolling training success=train/success_rate" --panel "KL [nats]=loss/kl_joint,loss/kl_views" \
+		--panel "encoder std=loss/std_*" --panel "gPoE weight=loss/weight_*" \
+		--out $$(dirname $$h)/diagnostics.png || exit 1; done
 # Short probe of the KL's gradient (3000 env steps, no evaluation): as written, balanced 0.8 / 0.95, stop-gradient.
 results-kl-balance-probe: setup
 	for a in 0.8 0.95; do $(PY) scripts/train.py pipeline=mvdeepmdp_cpu fusion=gpoe uncertainty=thesis \
