@@ -2,13 +2,23 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
+# setup.cfg's torch pin: no optional extra may replace it
+TORCH_PIN := 2.14.1
 
 .PHONY: setup test train baselines lint bench
 
 $(VENV)/.installed: setup.cfg pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install --upgrade pip setuptools wheel
-	$(PY) -m pip install -e '.[dev]'
+	@# the `ray` extra (collector=ray) only if resolving it keeps the pinned torch; otherwise dev alone
+	@out=$$($(PY) -m pip install --dry-run -e '.[dev,ray]' 2>&1); status=$$?; \
+	other=$$(echo "$$out" | grep '^Would install' | tr ' ' '\n' | grep '^torch-' | grep -v '^torch-$(TORCH_PIN)$$'); \
+	if [ $$status -ne 0 ]; then extras=dev; \
+		echo "make setup: not installing the ray extra (collector=ray): it does not resolve: $$(echo "$$out" | tail -1)"; \
+	elif [ -n "$$other" ]; then extras=dev; \
+		echo "make setup: not installing the ray extra (collector=ray): it would bring $$other, not torch-$(TORCH_PIN)"; \
+	else extras=dev,ray; fi; \
+	echo "$(PY) -m pip install -e '.[$$extras]'"; $(PY) -m pip install -e ".[$$extras]"
 	touch $@
 
 setup: $(VENV)/.installed

@@ -4,7 +4,8 @@
         store it in the prioritized buffer (frame-once)
         once the buffer holds `learning_starts` transitions: `updates_per_batch` updates, each
             sample -> updater.update(batch) -> priorities from the TD error
-        push the new policy weights to the actors
+        push the new policy weights to the actors (RayCollector: to the actor that delivered the batch, by
+            the collector itself when the learner asks for the next one)
         log (tqdm + TorchRL loggers), checkpoint, stop at `total_env_steps`
 
 The updater is anything with `update(batch) -> dict` that writes `td_error` into the batch and has
@@ -36,6 +37,7 @@ import torch
 from tqdm.auto import tqdm
 
 from peginsert.pipelines.checkpoint import load_checkpoint, save_checkpoint
+from peginsert.pipelines.collection import pushes_weights_itself
 
 log = logging.getLogger(__name__)
 
@@ -331,7 +333,8 @@ class OffPolicyLoop:
                     update_time += time.time() - t0
                 with self._waiting_on_actors():
                     self._check_actors()
-                    self.collector.update_policy_weights_()
+                    if not pushes_weights_itself(self.collector):
+                        self.collector.update_policy_weights_()
                 self.counters["wall_time_s"] = time.time() - start
                 bar.update(data.numel())
                 steps = self.counters["env_steps"]
