@@ -68,8 +68,9 @@ class RayActorCollector(Collector):
 def ray_init_config(address: str | None = None, num_cpus: int | None = None) -> dict[str, Any]:
     """`ray.init` keywords: `address` None starts a Ray instance on this machine with `num_cpus` CPUs (None:
     all of them); "auto" joins the cluster this machine's `ray start` joined; "HOST:PORT" (the head node's
-    GCS address, as `ray start --head` prints it) or "ray://HOST:10001" (Ray Client) joins that cluster,
-    whose size its nodes set, so `num_cpus` must then be None. No dashboard either way (plain `ray`
+    GCS address, as `ray start --head` prints it) joins that cluster, whose size its nodes set, so
+    `num_cpus` must then be None. (Ray Client addresses, "ray://...", are not supported: the weight sync
+    opens torch.distributed connections from the actors to this process.) No dashboard either way (plain `ray`
     installs have none)."""
     if address is not None and num_cpus is not None:
         raise ValueError(f"collector.num_cpus={num_cpus} sizes a Ray instance started here, but collector.address="
@@ -77,6 +78,10 @@ def ray_init_config(address: str | None = None, num_cpus: int | None = None) -> 
                          "set one of them to null")
     if num_cpus is not None and int(num_cpus) < 1:
         raise ValueError(f"collector.num_cpus must be >= 1 or null, got {num_cpus}")
+    if address is not None and str(address).startswith("ray://"):
+        raise ValueError(f"collector.address={address!r} is a Ray Client address; the actors connect back to the "
+                         "learner for the weights (torch.distributed), so run the learner on a cluster node and "
+                         "use 'auto' or the head's HOST:PORT")
     config: dict[str, Any] = {"address": address, "include_dashboard": False, "log_to_driver": True}
     if num_cpus is not None:
         config["num_cpus"] = int(num_cpus)

@@ -65,6 +65,8 @@ def test_ray_options_are_checked():
     assert ray_init_config("auto")["address"] == "auto"
     with pytest.raises(ValueError, match=r"collector.num_cpus=2 .* collector.address='auto'"):
         ray_init_config("auto", 2)
+    with pytest.raises(ValueError, match="'ray://head:10001' is a Ray Client address"):
+        ray_init_config("ray://head:10001")
     with pytest.raises(ValueError, match="'address'.* options of collector mode 'ray', not of 'async'"):
         make_collector(lambda: None, None, mode="async", address="auto")
     with pytest.raises(ValueError, match=r"collector mode 'rays' is unknown; allowed: \['sync', 'async', 'ray'\]"):

@@ -6,7 +6,7 @@ mode: ray
 num_actors: 2
 frames_per_batch: 10
 init_random_frames: 400
-address: null          # null: a Ray instance on this machine; "auto" / "HOST:PORT" / "ray://HOST:10001": a cluster
+address: null          # null: a Ray instance on this machine; "auto" / "HEAD_HOST:6379": the cluster of `ray start`
 num_cpus: null         # CPUs of the Ray instance started here when address is null (null: all)
 actor_resources:       # ray.remote options of each actor
   num_cpus: 1
