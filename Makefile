@@ -124,12 +124,12 @@ results-bench: setup
 	$(PY) scripts/bench_env.py --json --uncertainty thesis | tail -1 > results/benchmarks/bench_env_thesis.json
 	$(PY) scripts/bench_env.py --json --uncertainty realistic | tail -1 > results/benchmarks/bench_env_realistic.json
 	$(PY) scripts/bench_eval.py --json | tail -1 > results/benchmarks/bench_eval.json
-# sync, Ape-X (1 actor process) and Ray (2 remote actors, a Ray instance on this machine) side by side, sac_state
+# sync, Ape-X (1 and 2 actor processes) and Ray (2 remote actors, a Ray instance on this machine) side by side, sac_state
 BENCH_COLLECTION_ARGS ?= pipeline=sac_state train.total_env_steps=2000
 .PHONY: bench-collectors
 bench-collectors: setup
 	mkdir -p results/benchmarks
-	$(PY) scripts/bench_collection.py --json --collectors sync apex ray:2 --out results/benchmarks/bench_collectors.json \
+	$(PY) scripts/bench_collection.py --json --collectors sync apex apex:2 ray:2 --out results/benchmarks/bench_collectors.json \
 		$(BENCH_COLLECTION_ARGS)
 # --- Robot bridge (issue 11): the figures the README quotes ------------------------------------------------
 .PHONY: bench-bridge hostile-input results-bridge-eval

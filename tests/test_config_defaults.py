@@ -67,3 +67,17 @@ def test_plugin_loss_presets_compose_to_arguments_of_the_factory(name):
     sac = {k: v for k, v in _preset("loss/sac.yaml").items() if not k.startswith("_")}
     assert {k: _normalise(list(cfg[k]) if k == "alpha_betas" else cfg[k]) for k in sac} == \
         {k: _normalise(v) for k, v in sac.items()}
+
+
+@pytest.mark.parametrize("name", ["sync", "apex", "ray"])
+def test_collector_presets_are_arguments_of_make_collector(name):
+    """configs/collector/*.yaml feed `make_collector(**cfg.collector)`; the shared keys' Python defaults equal
+    the Ape-X preset, and make_ray_collector's equal collector/ray.yaml."""
+    from peginsert.pipelines.collection import make_collector, make_ray_collector
+
+    cfg = yaml.safe_load((CONFIGS / "collector" / f"{name}.yaml").read_text())
+    params = inspect.signature(make_collector).parameters
+    assert set(cfg) <= set(params), f"collector/{name}.yaml: {sorted(set(cfg) - set(params))} are not arguments"
+    defaults = inspect.signature(make_ray_collector if name == "ray" else make_collector).parameters
+    for key in ("frames_per_batch", "init_random_frames") + (("num_actors",) if name == "ray" else ()):
+        assert defaults[key].default == cfg[key], f"collector/{name}.yaml: {key} = {cfg[key]!r}"
