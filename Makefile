@@ -54,6 +54,7 @@ EXPERIMENT := $(PY) scripts/run_experiment.py
 CPU_SEED_JOBS ?= 3
 BASELINE_METHODS := straight_down random_search spiral_search pose_servo
 .PHONY: results-baselines-thesis results-baselines-realistic results-sac-state-thesis results-sac-state-realistic \
+	results-sac-state-ray-thesis \
 	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-ch3-figures readme \
 	results-mvdeepmdp-gpoe-thesis results-mvdeepmdp-moe-thesis results-mvdeepmdp-gpoe-stopgrad-thesis \
 	results-mvdeepmdp-gpoe-klbalance-thesis results-mvdeepmdp-moe-klbalance-thesis results-kl-balance-probe results-ch3-aggregate
@@ -64,6 +65,9 @@ results-baselines-realistic: setup
 	$(EXPERIMENT) baselines_realistic --methods $(BASELINE_METHODS) -- uncertainty=realistic eval.trials=100
 results-sac-state-thesis: setup
 	$(EXPERIMENT) sac_state_thesis --seeds 0 1 2 --jobs 1 -- pipeline=sac_state uncertainty=thesis
+# Issue 11 acceptance: sac_state with Ape-X collection over 2 remote Ray actors (a Ray instance on this machine)
+results-sac-state-ray-thesis: setup
+	$(EXPERIMENT) sac_state_ray_thesis --seeds 0 --jobs 1 -- pipeline=sac_state collector=ray uncertainty=thesis
 results-sac-state-realistic: setup
 	$(EXPERIMENT) sac_state_realistic --seeds 0 1 2 --jobs 1 -- pipeline=sac_state uncertainty=realistic
 results-sac-cpu-thesis: setup
