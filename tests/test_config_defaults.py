@@ -73,7 +73,8 @@ def test_plugin_loss_presets_compose_to_arguments_of_the_factory(name):
 def test_collector_presets_are_arguments_of_make_collector(name):
     """configs/collector/*.yaml feed `make_collector(**cfg.collector)`; the shared keys' Python defaults equal
     the Ape-X preset, and make_ray_collector's equal collector/ray.yaml."""
-    from peginsert.pipelines.collection import make_collector, make_ray_collector
+    from peginsert.pipelines.collection import make_collector
+    from peginsert.pipelines.ray_collection import make_ray_collector
 
     cfg = yaml.safe_load((CONFIGS / "collector" / f"{name}.yaml").read_text())
     params = inspect.signature(make_collector).parameters

@@ -20,7 +20,8 @@ from hydra import compose, initialize_config_dir
 from test_loop_lifetime import EXIT_WITHIN_S, START_TIMEOUT_S, TRAIN, counters, running
 from torchrl.collectors.distributed import RayCollector
 
-from peginsert.pipelines.collection import make_collector, pushes_weights_itself, ray_init_config
+from peginsert.pipelines.collection import make_collector, pushes_weights_itself
+from peginsert.pipelines.ray_collection import ray_init_config
 from peginsert.pipelines.sac import build, train
 
 ray = pytest.importorskip("ray", reason="collector=ray needs the `ray` package: pip install -e '.[ray]'")
@@ -71,6 +72,14 @@ def test_ray_options_are_checked():
         make_collector(lambda: None, None, mode="async", address="auto")
     with pytest.raises(ValueError, match=r"collector mode 'rays' is unknown; allowed: \['sync', 'async', 'ray'\]"):
         make_collector(lambda: None, None, mode="rays")
+
+
+def test_more_actors_than_the_cluster_can_place_is_an_error(ray_cluster, tmp_path):
+    t0 = time.time()
+    with pytest.raises(ValueError, match=r"collector.num_actors=3 actors need 3 CPUs \(collector.actor_resources.num_cpus "
+                                         r"each\), but the Ray cluster has 2 free"):
+        build(tiny_cfg("collector.num_actors=3"), tmp_path)
+    assert time.time() - t0 < 60 and wait_cpus_free() == NUM_CPUS
 
 
 def test_learner_weights_reach_the_remote_actors(ray_cluster, tmp_path):
