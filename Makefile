@@ -2,13 +2,23 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
+# setup.cfg's torch pin: no optional extra may replace it
+TORCH_PIN := 2.14.1
 
 .PHONY: setup test train baselines lint bench
 
 $(VENV)/.installed: setup.cfg pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install --upgrade pip setuptools wheel
-	$(PY) -m pip install -e '.[dev]'
+	@# the `ray` extra (collector=ray) only if resolving it keeps the pinned torch; otherwise dev alone
+	@out=$$($(PY) -m pip install --dry-run -e '.[dev,ray]' 2>&1); status=$$?; \
+	other=$$(echo "$$out" | grep '^Would install' | tr ' ' '\n' | grep '^torch-' | grep -v '^torch-$(TORCH_PIN)$$'); \
+	if [ $$status -ne 0 ]; then extras=dev; \
+		echo "make setup: not installing the ray extra (collector=ray): it does not resolve: $$(echo "$$out" | tail -1)"; \
+	elif [ -n "$$other" ]; then extras=dev; \
+		echo "make setup: not installing the ray extra (collector=ray): it would bring $$other, not torch-$(TORCH_PIN)"; \
+	else extras=dev,ray; fi; \
+	echo "$(PY) -m pip install -e '.[$$extras]'"; $(PY) -m pip install -e ".[$$extras]"
 	touch $@
 
 setup: $(VENV)/.installed
@@ -44,6 +54,7 @@ EXPERIMENT := $(PY) scripts/run_experiment.py
 CPU_SEED_JOBS ?= 3
 BASELINE_METHODS := straight_down random_search spiral_search pose_servo
 .PHONY: results-baselines-thesis results-baselines-realistic results-sac-state-thesis results-sac-state-realistic \
+	results-sac-state-ray-thesis \
 	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-ch3-figures readme \
 	results-mvdeepmdp-gpoe-thesis results-mvdeepmdp-moe-thesis results-mvdeepmdp-gpoe-stopgrad-thesis \
 	results-mvdeepmdp-gpoe-klbalance-thesis results-mvdeepmdp-moe-klbalance-thesis results-kl-balance-probe results-ch3-aggregate \
@@ -55,6 +66,9 @@ results-baselines-realistic: setup
 	$(EXPERIMENT) baselines_realistic --methods $(BASELINE_METHODS) -- uncertainty=realistic eval.trials=100
 results-sac-state-thesis: setup
 	$(EXPERIMENT) sac_state_thesis --seeds 0 1 2 --jobs 1 -- pipeline=sac_state uncertainty=thesis
+# Issue 11 acceptance: sac_state with Ape-X collection over 2 remote Ray actors (a Ray instance on this machine)
+results-sac-state-ray-thesis: setup
+	$(EXPERIMENT) sac_state_ray_thesis --seeds 0 --jobs 1 -- pipeline=sac_state collector=ray uncertainty=thesis
 results-sac-state-realistic: setup
 	$(EXPERIMENT) sac_state_realistic --seeds 0 1 2 --jobs 1 -- pipeline=sac_state uncertainty=realistic
 results-sac-cpu-thesis: setup
@@ -121,6 +135,13 @@ results-bench: setup
 	$(PY) scripts/bench_env.py --json --uncertainty thesis | tail -1 > results/benchmarks/bench_env_thesis.json
 	$(PY) scripts/bench_env.py --json --uncertainty realistic | tail -1 > results/benchmarks/bench_env_realistic.json
 	$(PY) scripts/bench_eval.py --json | tail -1 > results/benchmarks/bench_eval.json
+# sync, Ape-X (1 and 2 actor processes) and Ray (2 remote actors, a Ray instance on this machine) side by side, sac_state
+BENCH_COLLECTION_ARGS ?= pipeline=sac_state train.total_env_steps=2000
+.PHONY: bench-collectors
+bench-collectors: setup
+	mkdir -p results/benchmarks
+	$(PY) scripts/bench_collection.py --json --collectors sync apex apex:2 ray:2 --out results/benchmarks/bench_collectors.json \
+		$(BENCH_COLLECTION_ARGS)
 # --- Robot bridge (issue 11): the figures the README quotes ------------------------------------------------
 .PHONY: bench-bridge hostile-input results-bridge-eval
 bench-bridge: setup
