@@ -96,10 +96,11 @@ results-mvdeepmdp-moe-klbalance-thesis: setup
 		uncertainty=thesis loss.kl_balance=$(KL_BALANCE)
 # Training diagnostics (rolling success, KLs, encoder stds, gPoE weights) of every MVDeepMDP result.
 results-mvdeepmdp-diagnostics: setup
-	for h in results/mvdeepmdp_*/seed*/history.csv; do $(PY) scripts/plot_history.py $$h \
+	for h in results/mvdeepmdp_*/seed*/history.csv; do weights=""; \
+		head -1 $$h | grep -q "loss/weight_" && weights="--panel gPoE-weight=loss/weight_*"; \
+		$(PY) scripts/plot_history.py $$h $$weights \
 		--panel "rolling training success=train/success_rate" --panel "KL [nats]=loss/kl_joint,loss/kl_views" \
-		--panel "encoder std=loss/std_*" --panel "gPoE weight=loss/weight_*" \
-		--out $$(dirname $$h)/diagnostics.png || exit 1; done
+		--panel "encoder std=loss/std_*" --out $$(dirname $$h)/diagnostics.png || exit 1; done
 # Short probe of the KL's gradient (3000 env steps, no evaluation): as written, balanced 0.8 / 0.95, stop-gradient.
 results-kl-balance-probe: setup
 	for a in 0.8 0.95; do $(PY) scripts/train.py pipeline=mvdeepmdp_cpu fusion=gpoe uncertainty=thesis \
