@@ -24,15 +24,12 @@ W_2 on Gaussians); DBC's released code takes the same terms per latent dimension
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.utils import NestedKey
 from torch import nn
-from torchrl.objectives import LossModule
 
-from .deepmdp import LatentMLP, latent_size, reward_of
+from .deepmdp import LatentMLP, LatentTransitionLoss, latent_size, reward_of
 from .elbo_loss import make_representation_optimizer
 from .mvdeepmdp import GaussianMLP
 from .offpolicy_update import OffPolicyUpdater, RepresentationObjective
@@ -51,24 +48,13 @@ def bisimulation_loss(z: torch.Tensor, reward: torch.Tensor, mu: torch.Tensor, s
     return (z_dist - r_dist - gamma * w2).pow(2).mean()
 
 
-class DBCLoss(LossModule):
+class DBCLoss(LatentTransitionLoss):
     """DBC's bisimulation, transition and reward losses (module docstring).
 
     Reads ``latent`` and ``("next", latent)``, ``action``, ``("next", reward)``; returns ``loss_bisimulation``,
     ``loss_transition``, ``loss_reward`` and the detached diagnostics ``latent_distance`` (mean
     ``||z_i - z_j||_1``) and ``bisimilarity`` (mean ``|r_i - r_j| + gamma W_2``). The pairing draws a
     permutation from torch's global RNG."""
-
-    @dataclass
-    class _AcceptedKeys:
-        """Keys: ``latent`` (default ``"embedding"``, what SAC's heads read), ``action``, ``reward``."""
-
-        latent: NestedKey = "embedding"
-        action: NestedKey = "action"
-        reward: NestedKey = "reward"
-
-    tensor_keys: _AcceptedKeys
-    default_keys = _AcceptedKeys
 
     def __init__(self, *, latent_dim: int, action_dim: int, hidden: Sequence[int] = (512, 512),
                  bisim_coef: float = 0.5, gamma: float = 0.95, min_std: float = 1e-4) -> None:
@@ -81,14 +67,6 @@ class DBCLoss(LossModule):
                                       hidden_sizes=hidden, min_std=min_std)
         self.reward = LatentMLP(latent_dim, 1, hidden)
         self.bisim_coef, self.gamma = float(bisim_coef), float(gamma)
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
-
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        k = self.tensor_keys
-        return [k.latent, ("next", k.latent), k.action, ("next", k.reward)]
 
     @property
     def out_keys(self) -> list[str]:

@@ -67,12 +67,8 @@ def reward_of(td: TensorDictBase, key: NestedKey, like: torch.Tensor) -> torch.T
     return (r.unsqueeze(-1) if r.shape == td.batch_size else r).to(like.dtype)
 
 
-class DeepMDPLoss(LossModule):
-    """DeepMDP's reward and transition losses (module docstring) on the representation's latent.
-
-    Reads ``latent`` and ``("next", latent)`` (written by the core's representation pass), ``action`` and
-    ``("next", reward)``; returns ``loss_reward``, ``loss_transition`` and the detached diagnostic
-    ``transition_error`` (= ``L_Pbar``)."""
+class LatentTransitionLoss(LossModule):
+    """Base of the latent-model objectives (DeepMDP, DBC): they read the same transition keys."""
 
     @dataclass
     class _AcceptedKeys:
@@ -86,6 +82,22 @@ class DeepMDPLoss(LossModule):
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
 
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass  # no value estimator
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        k = self.tensor_keys
+        return [k.latent, ("next", k.latent), k.action, ("next", k.reward)]
+
+
+class DeepMDPLoss(LatentTransitionLoss):
+    """DeepMDP's reward and transition losses (module docstring) on the representation's latent.
+
+    Reads ``latent`` and ``("next", latent)`` (written by the core's representation pass), ``action`` and
+    ``("next", reward)``; returns ``loss_reward``, ``loss_transition`` and the detached diagnostic
+    ``transition_error`` (= ``L_Pbar``)."""
+
     def __init__(self, *, latent_dim: int, action_dim: int, hidden: Sequence[int] = (512, 512),
                  reward_coef: float = 1.0, transition_coef: float = 1.0) -> None:
         super().__init__()
@@ -95,14 +107,6 @@ class DeepMDPLoss(LossModule):
         self.transition = LatentMLP(latent_dim + action_dim, latent_dim, hidden)
         self.reward = LatentMLP(latent_dim + action_dim, 1, hidden)
         self.reward_coef, self.transition_coef = float(reward_coef), float(transition_coef)
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
-
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        k = self.tensor_keys
-        return [k.latent, ("next", k.latent), k.action, ("next", k.reward)]
 
     @property
     def out_keys(self) -> list[str]:
