@@ -29,10 +29,10 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
-from .deepmdp import LatentMLP, LatentTransitionLoss, latent_size, reward_of
+from .deepmdp import LatentMLP, LatentTransitionLoss, latent_size
 from .elbo_loss import make_representation_optimizer
 from .mvdeepmdp import GaussianMLP
-from .offpolicy_update import OffPolicyUpdater, RepresentationObjective
+from .offpolicy_update import OffPolicyUpdater, RepresentationObjective, reward_of
 from .sac import SACModules, make_sac_updater
 
 __all__ = ["DBCLoss", "bisimulation_loss", "make_dbc_updater"]

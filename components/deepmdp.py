@@ -34,10 +34,10 @@ from torchrl.objectives import LossModule
 from .elbo_loss import make_representation_optimizer
 from .encoders import ProjectedEncoder
 from .fusion import ln_silu_mlp
-from .offpolicy_update import OffPolicyUpdater, RepresentationObjective
+from .offpolicy_update import OffPolicyUpdater, RepresentationObjective, reward_of
 from .sac import SACModules, make_sac_updater
 
-__all__ = ["DeepMDPLoss", "LatentMLP", "latent_size", "make_deepmdp_updater", "reward_of"]
+__all__ = ["DeepMDPLoss", "LatentMLP", "LatentTransitionLoss", "latent_size", "make_deepmdp_updater"]
 
 
 class LatentMLP(nn.Module):
@@ -59,12 +59,6 @@ def latent_size(modules: SACModules) -> int:
         raise ValueError("DeepMDP and DBC read the projection layer's latent: build the modules with "
                          "make_sac_modules(latent_dim=...) (model/sac*_latent presets)")
     return int(net.out_features)
-
-
-def reward_of(td: TensorDictBase, key: NestedKey, like: torch.Tensor) -> torch.Tensor:
-    """``("next", key)`` as ``[B, 1]`` in the dtype of ``like``."""
-    r = td.get(("next", key))
-    return (r.unsqueeze(-1) if r.shape == td.batch_size else r).to(like.dtype)
 
 
 class LatentTransitionLoss(LossModule):

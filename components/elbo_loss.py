@@ -77,7 +77,7 @@ from torchrl.objectives import LossModule, SoftUpdate
 
 from .fusion import GPoE
 from .mvdeepmdp import MVDeepMDP, MVDeepMDPRepresentation, diag_gaussian_kl, read_latent_state
-from .offpolicy_update import OffPolicyUpdater, RepresentationObjective, TransitionRepresentation
+from .offpolicy_update import OffPolicyUpdater, RepresentationObjective, TransitionRepresentation, reward_of
 
 __all__ = [
     "MVDeepMDPLoss",
@@ -236,12 +236,6 @@ class MVDeepMDPLoss(LossModule):
         return self._out_keys
 
     # ------------------------------------------------------------------ loss
-    def _reward(self, td: TensorDictBase, like: torch.Tensor) -> torch.Tensor:
-        r = td.get(("next", self.tensor_keys.reward))
-        if r.shape == td.batch_size:
-            r = r.unsqueeze(-1)
-        return r.to(like.dtype)
-
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self._state_keys
         missing = [k for k in (keys["z_joint"], ("next", keys["joint_loc"])) if k not in tensordict.keys(True)]
@@ -253,7 +247,7 @@ class MVDeepMDPLoss(LossModule):
         if self.detach_next_posterior:
             s_n = s_n.detach()
         action = tensordict.get(self.tensor_keys.action).to(s_t.z_joint.dtype)
-        reward = self._reward(tensordict, s_t.z_joint)
+        reward = reward_of(tensordict, self.tensor_keys.reward, s_t.z_joint)
         model = self.model
         mods = model.in_keys
         out: dict[str, torch.Tensor] = {}

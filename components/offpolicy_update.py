@@ -48,6 +48,7 @@ __all__ = [
     "OffPolicyUpdater",
     "RepresentationObjective",
     "TransitionRepresentation",
+    "reward_of",
     "sac_alpha_loss",
 ]
 
@@ -95,6 +96,12 @@ def sac_alpha_loss(loss: SACLoss, log_prob: torch.Tensor, tensordict: TensorDict
     of private TorchRL members). tests/test_offpolicy_update.py compares it with ``SACLoss.forward`` so that
     an upgrade that breaks it fails loudly."""
     return reduce_loss(loss, loss.alpha_loss(log_prob), tensordict, priority_weight(loss, tensordict))
+
+
+def reward_of(td: TensorDictBase, key, like: torch.Tensor) -> torch.Tensor:
+    """A transition batch's ``("next", key)`` reward as ``[B, 1]`` in the dtype of ``like`` (for the objectives)."""
+    r = td.get(("next", key))
+    return (r.unsqueeze(-1) if r.shape == td.batch_size else r).to(like.dtype)
 
 
 def _params(optimizer: torch.optim.Optimizer | None) -> list[torch.Tensor]:
