@@ -57,7 +57,8 @@ BASELINE_METHODS := straight_down random_search spiral_search pose_servo
 	results-sac-state-ray-thesis \
 	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-ch3-figures readme \
 	results-mvdeepmdp-gpoe-thesis results-mvdeepmdp-moe-thesis results-mvdeepmdp-gpoe-stopgrad-thesis \
-	results-mvdeepmdp-gpoe-klbalance-thesis results-mvdeepmdp-moe-klbalance-thesis results-kl-balance-probe results-ch3-aggregate \
+	results-mvdeepmdp-gpoe-klbalance-thesis results-mvdeepmdp-moe-klbalance-thesis \
+	results-mvdeepmdp-gpoe-klbalance-fixedweights-thesis results-kl-balance-probe results-ch3-aggregate \
 	results-mvdeepmdp-diagnostics
 
 results-baselines-thesis: setup
@@ -94,6 +95,11 @@ results-mvdeepmdp-gpoe-klbalance-thesis: setup
 results-mvdeepmdp-moe-klbalance-thesis: setup
 	$(EXPERIMENT) mvdeepmdp_moe_klbalance_thesis --seeds 0 --jobs 1 -- pipeline=mvdeepmdp_cpu fusion=moe \
 		uncertainty=thesis loss.kl_balance=$(KL_BALANCE)
+# Test of why gPoE fails under KL balancing (the pose's weight falls to ~0.02-0.09): the same run with the
+# next-step posterior's gPoE weights held constant in the joint KL (loss.detach_next_fusion_weights).
+results-mvdeepmdp-gpoe-klbalance-fixedweights-thesis: setup
+	$(EXPERIMENT) mvdeepmdp_gpoe_klbalance_fixedweights_thesis --seeds 0 --jobs 1 -- pipeline=mvdeepmdp_cpu \
+		fusion=gpoe uncertainty=thesis loss.kl_balance=$(KL_BALANCE) loss.detach_next_fusion_weights=true
 # Training diagnostics (rolling success, KLs, encoder stds, gPoE weights) of every MVDeepMDP result.
 results-mvdeepmdp-diagnostics: setup
 	for h in results/mvdeepmdp_*/seed*/history.csv; do weights=""; \

@@ -32,6 +32,10 @@ floor, and with equal stds across modalities a PoE is the mean of the means (the
 of every KL and splits its gradient: ``alpha KL(sg(q) || p) + (1 - alpha) KL(q || sg(p))``, so both arguments
 are trained but the posterior is pulled towards the prior ``(1-alpha)/alpha`` times as hard as the prior
 towards the posterior. ``alpha = 0.5`` is half the as-written gradient; ``alpha = 1`` is the stop-gradient.
+``detach_next_fusion_weights=True`` (not in the thesis; gPoE only) keeps every gradient but one: the joint KL
+does not train the gPoE weights of the next-step posterior. The KL can shrink by down-weighting the sharpest
+expert (a broader fused posterior sits closer to the prior); this switch tests whether that route is what
+drives the pose's weight to ~0 under KL balancing (results/mvdeepmdp_gpoe_klbalance_thesis_unevaluated).
 
 Variants:
 
@@ -104,6 +108,8 @@ class MVDeepMDPLoss(LossModule):
         kl_balance: None (the KL as written: one gradient through both arguments) or ``alpha`` in [0, 1]:
             DreamerV2 KL balancing (module docstring). Closed-form KLs only, so not with the MoE
             feed-forward joint transition, whose KL is a Monte-Carlo estimate.
+        detach_next_fusion_weights: hold the next-step posterior's gPoE weights constant in the joint KL
+            (module docstring); GPoE fusion only.
     """
 
     @dataclass
@@ -143,6 +149,7 @@ class MVDeepMDPLoss(LossModule):
         no_joint_gpoe: bool | None = None,
         detach_next_posterior: bool = False,
         kl_balance: float | None = None,
+        detach_next_fusion_weights: bool = False,
     ) -> None:
         super().__init__()
         feedforward = model.joint_transition_type == "feedforward"
@@ -165,6 +172,14 @@ class MVDeepMDPLoss(LossModule):
             if model.is_mixture and feedforward:
                 raise ValueError("kl_balance needs closed-form KLs; the MoE feed-forward joint transition "
                                  "(no_joint_gpoe with fusion=moe) uses a Monte-Carlo KL estimate")
+        if detach_next_fusion_weights:
+            if not isinstance(model.fusion, GPoE):
+                raise ValueError("detach_next_fusion_weights needs gPoE fusion (learned weights), got "
+                                 f"{type(model.fusion).__name__}")
+            if detach_next_posterior:
+                raise ValueError("detach_next_fusion_weights and detach_next_posterior=True: the stop-gradient "
+                                 "already holds the whole next-step posterior constant; choose one")
+        self.detach_next_fusion_weights = bool(detach_next_fusion_weights)
         self.kl_balance = None if kl_balance is None else float(kl_balance)
         self.model = model
         self.beta = float(beta)
@@ -279,7 +294,11 @@ class MVDeepMDPLoss(LossModule):
             prior = model.joint_prior(s_t, action, views)
             base = prior.base_dist
             prior_scale = base.scale
-            kl_joint = self._kl(s_n.joint_loc, s_n.joint_scale, base.loc, base.scale)  # [B]
+            next_loc, next_scale = s_n.joint_loc, s_n.joint_scale
+            if self.detach_next_fusion_weights:
+                next_loc, next_scale = model.fusion.loc_scale_fixed_weights(s_n.view_loc, s_n.view_scale,
+                                                                            s_n.view_embedding)
+            kl_joint = self._kl(next_loc, next_scale, base.loc, base.scale)  # [B]
         out["loss_dynamics_joint"] = self.beta * kl_joint.mean()
         diag["kl_joint"] = kl_joint.mean()
 
@@ -376,6 +395,7 @@ def make_mvdeepmdp_updater(
     no_joint_gpoe: bool | None = None,
     detach_next_posterior: bool = False,
     kl_balance: float | None = None,
+    detach_next_fusion_weights: bool = False,
     lr: float = 3e-4,
     weight_decay: float = 0.01,
     sac_lr: float = 3e-4,
@@ -414,6 +434,7 @@ def make_mvdeepmdp_updater(
         no_joint_gpoe=no_joint_gpoe,
         detach_next_posterior=detach_next_posterior,
         kl_balance=kl_balance,
+        detach_next_fusion_weights=detach_next_fusion_weights,
     )
     loss.set_keys(z_joint=z_key)
     z_spec = Composite({z_key: Unbounded(shape=(model.latent_dim,))})

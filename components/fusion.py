@@ -262,6 +262,13 @@ class GPoE(GaussianFusion):
     def _loc_scale(self, means, stds, embeddings):
         return _weighted_product(means, self._log_std(stds), self.log_weights(embeddings))
 
+    def loc_scale_fixed_weights(self, means: torch.Tensor, stds: torch.Tensor,
+                                embeddings: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`loc_scale` with ``lambda`` held constant: the same values, but no gradient reaches the weight
+        net (nor the embeddings through it); the experts' means and stds still receive theirs."""
+        self._check(means, stds, embeddings)
+        return _weighted_product(means, self._log_std(stds), self.log_weights(embeddings).detach())
+
     def extra_repr(self) -> str:
         return super().extra_repr() + f", weight_input={self.weight_input!r}"
 

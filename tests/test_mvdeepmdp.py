@@ -220,6 +220,41 @@ def test_kl_balance_rejects_bad_values():
         MVDeepMDPLoss(_model("moe", joint_transition="feedforward"), kl_balance=0.8)
 
 
+@pytest.mark.parametrize("balance", [None, 0.95])
+def test_detach_next_fusion_weights_cuts_only_the_weight_path(balance):
+    """Same loss value. The weight net then gets from the joint KL exactly what it gets when the whole next-step
+    posterior is a constant (kl_balance=1: only the prior side through z_t), times the prior side's share;
+    the encoders still get more than that (the next-step experts' means and stds are trained)."""
+    model = _model("gpoe")
+    td = _represent(model, _batch())
+    weight_net = list(model.fusion.weight_net.parameters())
+    encoders = list(model.encoder.parameters())
+
+    def joint_kl_grads(**kwargs):
+        out = MVDeepMDPLoss(model, no_reward=True, **kwargs)(td)
+        g = torch.autograd.grad(out["loss_dynamics_joint"], weight_net + encoders, retain_graph=True,
+                                allow_unused=True)
+        flat = [torch.zeros_like(p) if x is None else x for p, x in zip(weight_net + encoders, g, strict=True)]
+        return out["loss_dynamics_joint"].detach(), flat[:len(weight_net)], flat[len(weight_net):]
+
+    value, w_fixed, enc_fixed = joint_kl_grads(kl_balance=balance, detach_next_fusion_weights=True)
+    value_plain, w_plain, _ = joint_kl_grads(kl_balance=balance)
+    _, w_prior, enc_prior = joint_kl_grads(kl_balance=1.0)
+    share = 1.0 if balance is None else balance
+    torch.testing.assert_close(value, value_plain)
+    for fixed, prior in zip(w_fixed, w_prior, strict=True):
+        torch.testing.assert_close(fixed, share * prior, rtol=1e-4, atol=1e-7)
+    assert sum((a - share * b).abs().sum() for a, b in zip(w_plain, w_prior, strict=True)) > 1e-6
+    assert sum((a - share * b).abs().sum() for a, b in zip(enc_fixed, enc_prior, strict=True)) > 1e-6
+
+
+def test_detach_next_fusion_weights_rejects_other_fusions_and_the_stop_gradient():
+    with pytest.raises(ValueError, match="needs gPoE fusion.*PoE"):
+        MVDeepMDPLoss(_model("poe"), detach_next_fusion_weights=True)
+    with pytest.raises(ValueError, match="choose one"):
+        MVDeepMDPLoss(_model("gpoe"), detach_next_fusion_weights=True, detach_next_posterior=True)
+
+
 def test_loss_reads_the_representation_keys_only():
     model = _model()
     with pytest.raises(KeyError, match="representation"):
