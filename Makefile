@@ -136,6 +136,28 @@ results-ch3-aggregate: setup
 # The chapter-3 report (tables, acceptance checks, Fig. 3.10 / 3.13 plots) from whatever results/ holds.
 results-chapter3: setup
 	$(PY) scripts/ch3_report.py --results results --out results/chapter3
+# --- Chapter 4 (issue 10): each method trained on part1/pcb1 in `realistic`, then evaluated, in the same job,
+# on the 7 test cases and zero-shot on Tables 4.1-4.3 (robustness, transferability, cross-domain; TC1,
+# CH4_SCENARIO_TRIALS trials per part/board: 20, not the thesis' 100, so one run's scenarios take ~20 min).
+# The representation learners train at the chapter-4 disturbance of their presets (l_xy 5 mm / l_psi 15 deg,
+# §4.2.1); SAC is the chapter-3 sac_cpu run, as the thesis reuses its chapter-3 checkpoint (§4.3). Rerunning a
+# target skips every seed already under results/ and resumes the others (CH4_SEEDS picks seeds).
+CH4_SEEDS ?= 0 1 2
+CH4_JOBS ?= 1
+CH4_SCENARIO_TRIALS ?= 20
+CH4_METHODS := sac drq svea pad deepmdp dbc
+ch4_experiment = $(EXPERIMENT) $(1) --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) \
+	--scenarios robustness transferability cross_domain --scenario-trials $(CH4_SCENARIO_TRIALS) \
+	-- $(2) uncertainty=realistic
+.PHONY: results-ch4-train results-chapter4 $(CH4_METHODS:%=results-ch4-%)
+results-ch4-sac: setup
+	$(call ch4_experiment,sac_cpu_realistic_ch4,pipeline=sac_cpu)
+$(filter-out results-ch4-sac,$(CH4_METHODS:%=results-ch4-%)): results-ch4-%: setup
+	$(call ch4_experiment,$*_cpu_realistic,pipeline=$*_cpu)
+results-ch4-train: $(CH4_METHODS:%=results-ch4-%)
+# Tables 4.1-4.3, rliable intervals and the ranking verdicts from whatever results/ holds.
+results-chapter4: setup
+	$(PY) scripts/ch4_report.py --out results/chapter4
 # Benchmarks whose figures the README quotes (ratios are measured within one run).
 results-bench: setup
 	mkdir -p results/benchmarks

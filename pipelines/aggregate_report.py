@@ -22,7 +22,7 @@ from peginsert.pipelines.evaluation import display_name
 from peginsert.pipelines.readme_tables import METHOD_LABELS, experiment_rows
 from peginsert.pipelines.rliable_stats import aggregate, improvement, performance_profiles, score_matrices
 
-__all__ = ["markdown_table", "write_report"]
+__all__ = ["markdown_table", "plot_aggregates", "write_report"]
 
 TAUS = np.linspace(0.0, 1.0, 41)
 
@@ -54,7 +54,9 @@ def markdown_table(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def _plots(scores: dict, summary: dict, out_dir: Path) -> None:
+def plot_aggregates(scores: dict, summary: dict, out_dir: Path, prefix: str = "") -> None:
+    """`<prefix>intervals.png` (IQM and mean with CIs, best first) and `<prefix>profiles.png` (performance
+    profiles) of `scores` ({method: [runs, conditions]}) and their `summary` (as `write_report` builds it)."""
     import matplotlib.pyplot as plt
 
     methods = sorted(scores, key=lambda m: -summary["methods"][m]["iqm"][0])
@@ -69,7 +71,7 @@ def _plots(scores: dict, summary: dict, out_dir: Path) -> None:
         ax.grid(axis="x", alpha=0.3)
     axes[0].set_yticks(range(len(methods)), [_label(m) for m in methods])
     axes[0].invert_yaxis()  # best first, at the top
-    save_figure(fig, out_dir / "intervals.png")
+    save_figure(fig, out_dir / f"{prefix}intervals.png")
 
     profiles, cis = performance_profiles(scores, TAUS, reps=summary["reps"], seed=summary["seed"])
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -80,7 +82,7 @@ def _plots(scores: dict, summary: dict, out_dir: Path) -> None:
     ax.set_ylabel(r"Fraction of run x condition scores $> \tau$")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    save_figure(fig, out_dir / "profiles.png")
+    save_figure(fig, out_dir / f"{prefix}profiles.png")
 
 
 def write_report(results_root: str | Path, experiments: Sequence[str], out_dir: str | Path, *, reference: str,
@@ -104,5 +106,5 @@ def write_report(results_root: str | Path, experiments: Sequence[str], out_dir: 
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out_dir / "table.md").write_text(markdown_table(summary) + "\n")
-    _plots(scores, summary, out_dir)
+    plot_aggregates(scores, summary, out_dir)
     return summary

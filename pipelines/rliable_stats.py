@@ -28,7 +28,8 @@ import numpy as np
 from rliable import library as rly
 from rliable import metrics
 
-__all__ = ["AGGREGATES", "aggregate", "improvement", "performance_profiles", "score_matrices"]
+__all__ = ["AGGREGATES", "aggregate", "improvement", "performance_profiles", "probability_of_improvement",
+           "score_matrices"]
 
 #: name -> aggregate function of an ``[runs, conditions]`` matrix
 AGGREGATES = {"iqm": metrics.aggregate_iqm, "mean": metrics.aggregate_mean}
@@ -92,6 +93,15 @@ def aggregate(scores: Mapping[str, np.ndarray], *, reps: int = 2000, seed: int =
     return out
 
 
+def probability_of_improvement(scores_x: np.ndarray, scores_y: np.ndarray) -> float:
+    """rliable's ``metrics.probability_of_improvement`` (per condition the Mann-Whitney ``U / (n_x n_y)``, i.e.
+    ``P(X > Y) + P(X = Y) / 2`` over run pairs, then the mean over conditions), vectorised: rliable calls scipy's
+    ``mannwhitneyu`` once per condition and bootstrap replicate, ~100x slower (tests/test_rliable_stats.py
+    checks equality)."""
+    diff = scores_x[:, None, :] - scores_y[None, :, :]  # [n_x, n_y, conditions]
+    return float(((diff > 0) + 0.5 * (diff == 0)).mean(axis=(0, 1)).mean())
+
+
 def improvement(scores: Mapping[str, np.ndarray], reference: str, *, reps: int = 2000, seed: int = 0
                 ) -> dict[str, list[float]]:
     """``{other: [P(reference > other), ci_low, ci_high]}`` for every other method."""
@@ -101,7 +111,7 @@ def improvement(scores: Mapping[str, np.ndarray], reference: str, *, reps: int =
     if not pairs:
         return {}
     with _global_numpy_seed(seed):
-        points, cis = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=int(reps))
+        points, cis = rly.get_interval_estimates(pairs, probability_of_improvement, reps=int(reps))
     return {m: [float(np.squeeze(points[m])), float(np.squeeze(cis[m][0])), float(np.squeeze(cis[m][1]))]
             for m in pairs}
 

@@ -95,3 +95,16 @@ def test_aggregate_results_script_writes_summary_table_and_plots(tmp_path):
     bad = subprocess.run(cmd[:-4] + ["--reference", "nope", "--out", str(out)], capture_output=True, text=True,
                          timeout=300)
     assert bad.returncode == 2 and "reference method 'nope'" in bad.stderr
+
+
+def test_vectorised_probability_of_improvement_equals_rliables():
+    from rliable import metrics
+
+    from peginsert.pipelines.rliable_stats import probability_of_improvement
+
+    rng = np.random.default_rng(0)
+    for shape_x, shape_y in (((3, 5), (2, 5)), ((4, 1), (4, 1)), ((1, 7), (3, 7))):
+        x = rng.integers(0, 5, shape_x) / 4  # coarse values: many ties
+        y = rng.integers(0, 5, shape_y) / 4
+        assert probability_of_improvement(x, y) == pytest.approx(metrics.probability_of_improvement(x, y), abs=1e-12)
+    assert probability_of_improvement(X, X) == pytest.approx(0.5)

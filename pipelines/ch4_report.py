@@ -1,0 +1,235 @@
+"""The chapter-4 report (thesis §4.3, Tables 4.1-4.3): every method's seeds side by side, rliable intervals per
+scenario, and the thesis' ranking checked against them.
+
+Inputs, per method, ``results/<experiment>/seed*/`` as ``scripts/run_experiment.py --scenarios`` leaves them:
+``eval.csv`` (the 7 test cases on part1/pcb1) and ``transfer/<scenario>/eval.csv`` (zero-shot, test case 1).
+:func:`write_report` writes ``report.md``, ``summary.json`` and, per scenario, ``<scenario>_bars.png``,
+``<scenario>_intervals.png`` and ``<scenario>_profiles.png``. A method without results is listed as missing,
+with the command that makes it; nothing is filled in for it.
+
+Ranking (§4.3, Tables 4.1 / 4.2): MVDeepMDP >= {SVEA, DBC} > {DeepMDP, PAD} > {SAC, DrQ}. Each claim between
+adjacent tiers is judged on the IQM over seeds x conditions of the transfer scenarios (robustness and
+transferability pooled): *confirmed* when the first method's 95 % CI lies above the second's, *reversed* when
+below, otherwise *unresolved* (*consistent* for a ">=" claim).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from peginsert.pipelines.aggregate_report import markdown_table, plot_aggregates
+from peginsert.pipelines.eval_report import save_figure
+from peginsert.pipelines.evaluation import load_rows
+from peginsert.pipelines.rliable_stats import aggregate, improvement, score_matrices
+from peginsert.pipelines.transfer import SCENARIOS, THESIS_TABLES
+
+__all__ = ["EXPERIMENTS", "TIERS", "load_method_runs", "ranking_verdicts", "scenario_table", "write_report"]
+
+#: thesis label -> results folder of its chapter-4 experiment (made by `make results-ch4-<label lowercased>`)
+EXPERIMENTS: dict[str, str] = {
+    "SAC": "sac_cpu_realistic_ch4", "DrQ": "drq_cpu_realistic", "SVEA": "svea_cpu_realistic",
+    "PAD": "pad_cpu_realistic", "DeepMDP": "deepmdp_cpu_realistic", "DBC": "dbc_cpu_realistic",
+    "MVDeepMDP": "mvdeepmdp_cpu_realistic",
+}
+#: the thesis' ranking on transfer (§4.3): each tier above the next; the first relation is ">="
+TIERS: tuple[tuple[str, ...], ...] = (("MVDeepMDP",), ("SVEA", "DBC"), ("DeepMDP", "PAD"), ("SAC", "DrQ"))
+TIER_RELATIONS = (">=", ">", ">")
+TRANSFER_SCENARIOS = ("robustness", "transferability")
+REFERENCE = "MVDeepMDP"
+MIN_SEEDS = 3
+TC1_TARGET = 0.8  # issue 10: every method reaches >= 80 % on TC1 of its training part
+
+
+def load_method_runs(results_root: str | Path, experiment: str) -> dict[str, dict[str, list[dict]]]:
+    """``{seed folder: {"test_cases": rows, <scenario>: rows}}`` of one experiment ({} when it has no results)."""
+    root = Path(results_root) / experiment
+    runs: dict[str, dict[str, list[dict]]] = {}
+    for run in sorted(p for p in root.glob("seed*") if p.is_dir()):
+        entry = {}
+        if (run / "eval.csv").exists():
+            entry["test_cases"] = load_rows(run / "eval.csv")
+        for name in SCENARIOS:
+            path = run / "transfer" / name / "eval.csv"
+            if path.exists():
+                entry[name] = load_rows(path)
+        if entry:
+            runs[run.name] = entry
+    return runs
+
+
+def _labelled(runs: Mapping[str, Mapping[str, list[dict]]], label: str, kinds: Sequence[str]) -> list[tuple[str, dict]]:
+    """(run, row with method = label) of the runs that hold every kind in `kinds`."""
+    return [(run, {**row, "method": label}) for run, entry in runs.items() if all(k in entry for k in kinds)
+            for k in kinds for row in entry[k]]
+
+
+def _spread(values: Sequence[float], scale: float, fmt: str) -> str:
+    finite = [scale * v for v in values if not math.isnan(v)]
+    if not finite:
+        return "-"
+    text = format(sum(finite) / len(finite), fmt)
+    return text if len(finite) == 1 else f"{text} [{min(finite):{fmt}}-{max(finite):{fmt}}]"
+
+
+def scenario_table(scenario: str, rows: Mapping[str, Sequence[Mapping[str, Any]]], metric: str) -> str:
+    """Markdown table in the thesis' layout: one row per method, per object our mean [min-max] over seeds and,
+    in the adjacent column, the thesis' value (`metric`: "success_rate" or "mean_time_s")."""
+    spec = SCENARIOS[scenario]
+    thesis = THESIS_TABLES[scenario]
+    columns = list(thesis["columns"])
+    key, scale, fmt = ("success", 100.0, ".0f") if metric == "success_rate" else ("time", 1.0, ".2f")
+    title = "Success rate [%]" if metric == "success_rate" else "Mean time [s]"
+    header = f"| {title} | " + " | ".join(f"{thesis['columns'][c]} | (thesis)" for c in columns) + " |"
+    lines = [header, "|---" * (2 * len(columns) + 1) + "|"]
+    for method in EXPERIMENTS:
+        ours = rows.get(method, [])
+        theirs = thesis[key].get(method)
+        if not ours and theirs is None:
+            continue
+        cells = []
+        for i, c in enumerate(columns):
+            values = [float(r[metric]) for r in ours if str(r[spec.column]) == c]
+            cells.append(_spread(values, scale, fmt) if values else "-")
+            cells.append("-" if theirs is None else format(theirs[i], fmt))
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def ranking_verdicts(methods: Mapping[str, Mapping[str, Sequence[float]]]) -> list[dict[str, Any]]:
+    """Every thesis claim between adjacent tiers whose two methods have an IQM interval in `methods`
+    ({method: {"iqm": [point, lo, hi]}}), with its verdict (module docstring)."""
+    out = []
+    for upper, lower, relation in zip(TIERS[:-1], TIERS[1:], TIER_RELATIONS, strict=True):
+        for a in upper:
+            for b in lower:
+                if a not in methods or b not in methods:
+                    continue
+                (pa, la, ha), (pb, lb, hb) = methods[a]["iqm"], methods[b]["iqm"]
+                if la > hb:
+                    verdict = "confirmed"
+                elif lb > ha:
+                    verdict = "reversed"
+                else:
+                    verdict = "consistent" if relation == ">=" else "unresolved"
+                out.append({"claim": f"{a} {relation} {b}", "a": a, "b": b, "relation": relation,
+                            "iqm_a": [pa, la, ha], "iqm_b": [pb, lb, hb], "verdict": verdict})
+    return out
+
+
+def _bars(scenario: str, rows: Mapping[str, Sequence[Mapping[str, Any]]], path: Path) -> None:
+    """Grouped bars: per object, each method's mean success over seeds (whiskers: min-max), thesis as dots."""
+    import matplotlib.pyplot as plt
+
+    spec, thesis = SCENARIOS[scenario], THESIS_TABLES[scenario]
+    columns = list(thesis["columns"])
+    methods = [m for m in EXPERIMENTS if rows.get(m)]
+    width = 0.8 / max(len(methods), 1)
+    fig, ax = plt.subplots(figsize=(1.4 * len(columns) + 2, 3.8))
+    for j, m in enumerate(methods):
+        per = [[100 * float(r["success_rate"]) for r in rows[m] if str(r[spec.column]) == c] for c in columns]
+        x = np.arange(len(columns)) + (j - (len(methods) - 1) / 2) * width
+        mean = np.array([np.mean(v) if v else np.nan for v in per])
+        err = np.array([[mean[i] - min(v), max(v) - mean[i]] if v else [0, 0] for i, v in enumerate(per)]).T
+        bars = ax.bar(x, mean, width, yerr=err, capsize=2, label=m)
+        if m in thesis["success"]:
+            ax.plot(x, thesis["success"][m], "o", ms=4, color=bars.patches[0].get_facecolor(), mec="k")
+    ax.set_xticks(range(len(columns)), [thesis["columns"][c] for c in columns])
+    ax.set_ylim(0, 105)
+    ax.set_ylabel("Success rate [%]")
+    ax.set_title(f"{spec.title}: bars ours (min-max over seeds), dots thesis", fontsize=9)
+    ax.legend(fontsize=7, ncol=min(len(methods), 4))
+    ax.grid(axis="y", alpha=0.3)
+    save_figure(fig, path)
+
+
+def _aggregate(rows: list[tuple[str, dict]], reps: int, seed: int) -> tuple[dict, dict]:
+    scores, conditions = score_matrices(rows)
+    summary = {"reference": REFERENCE, "reps": int(reps), "seed": int(seed), "conditions": [list(c) for c in conditions],
+               "methods": aggregate(scores, reps=reps, seed=seed),
+               "improvement": improvement(scores, REFERENCE, reps=reps, seed=seed) if REFERENCE in scores and
+               len(scores) > 1 else {}}
+    return scores, summary
+
+
+def _test_case_section(runs: Mapping[str, Mapping[str, Mapping[str, list[dict]]]]) -> list[str]:
+    cases = range(1, 8)
+    lines = ["## Training part (part1 / pcb1), 7 test cases", "",
+             "Success rate [%], mean [min-max] over seeds; last column: the >= 80 % on TC1 check of issue 10.", "",
+             "| Method | seeds | " + " | ".join(f"TC{c}" for c in cases) + " | TC1 >= 80 % |",
+             "|---" * 10 + "|"]
+    for method, by_run in runs.items():
+        evals = [e["test_cases"] for e in by_run.values() if "test_cases" in e]
+        if not evals:
+            continue
+        per = {c: [float(r["success_rate"]) for rows in evals for r in rows if int(r["test_case"]) == c] for c in cases}
+        tc1 = [v for v in per[1] if not math.isnan(v)]
+        check = "-" if not tc1 else ("pass" if np.mean(tc1) >= TC1_TARGET else f"FAIL ({100 * np.mean(tc1):.0f} %)")
+        lines.append(f"| {method} | {len(evals)} | " + " | ".join(_spread(per[c], 100.0, ".0f") for c in cases)
+                     + f" | {check} |")
+    return lines + [""]
+
+
+def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2000, seed: int = 0,
+                 experiments: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """Build ``out_dir/report.md`` (+ summary.json, plots) from whatever `results_root` holds; returns the summary."""
+    experiments = dict(EXPERIMENTS if experiments is None else experiments)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    runs = {m: load_method_runs(results_root, e) for m, e in experiments.items()}
+    present = {m: r for m, r in runs.items() if r}
+    summary: dict[str, Any] = {"experiments": experiments, "reps": int(reps), "seed": int(seed), "scenarios": {},
+                               "seeds": {m: sorted(r) for m, r in present.items()}}
+    lines = ["# Chapter 4: transfer of every method, `realistic` cell, trained on part1 / pcb1", "",
+             "Made by `make results-chapter4` from `results/<experiment>/seed*/` (each run trained and evaluated by "
+             "`make results-ch4-<method>`). Cells: our mean [min-max] over seeds; beside each, the thesis' value.", "",
+             "| Method | results folder | seeds | status |", "|---|---|---|---|"]
+    for m, e in experiments.items():
+        n = len(runs[m])
+        status = ("missing: run `make results-ch4-" + m.lower() + "`" if n == 0 else
+                  f"{n} of {MIN_SEEDS} seeds" if n < MIN_SEEDS else "complete")
+        lines.append(f"| {m} | `results/{e}` | {n} | {status} |")
+    lines += [""] + _test_case_section(present)
+
+    for name in SCENARIOS:
+        rows = {m: [row for _, row in _labelled(r, m, (name,))] for m, r in present.items()}
+        rows = {m: v for m, v in rows.items() if v}
+        spec = SCENARIOS[name]
+        lines += [f"## {spec.title}: {spec.thesis_table}", ""]
+        if not rows:
+            lines += ["No run has this scenario yet.", ""]
+            continue
+        trials = sorted({int(r["trials"]) for v in rows.values() for r in v})
+        lines += [f"Test case 1, {', '.join(map(str, trials))} trials per object and seed (thesis: 100).", "",
+                  scenario_table(name, rows, "success_rate"), "", scenario_table(name, rows, "mean_time_s"), ""]
+        _bars(name, rows, out_dir / f"{name}_bars.png")
+        scores, agg = _aggregate([p for m, r in present.items() for p in _labelled(r, m, (name,))], reps, seed)
+        plot_aggregates(scores, agg, out_dir, prefix=f"{name}_")
+        summary["scenarios"][name] = agg
+        lines += ["rliable over seeds x objects:", "", markdown_table(agg), "",
+                  f"![bars]({name}_bars.png) ![intervals]({name}_intervals.png) ![profiles]({name}_profiles.png)", ""]
+
+    pooled = [p for m, r in present.items() for p in _labelled(r, m, TRANSFER_SCENARIOS)]
+    lines += ["## The thesis' ranking on transfer (robustness and transferability pooled)", ""]
+    if pooled:
+        scores, agg = _aggregate(pooled, reps, seed)
+        verdicts = ranking_verdicts(agg["methods"])
+        summary["transfer"], summary["ranking"] = agg, verdicts
+        lines += [markdown_table(agg), "", "| Thesis claim | IQM first [%] (95 % CI) | IQM second [%] (95 % CI) | verdict |",
+                  "|---|---|---|---|"]
+        lines += [f"| {v['claim']} | " + " | ".join(f"{100 * x[0]:.0f} [{100 * x[1]:.0f}, {100 * x[2]:.0f}]"
+                                                     for x in (v["iqm_a"], v["iqm_b"])) + f" | {v['verdict']} |"
+                  for v in verdicts]
+        if not verdicts:
+            lines.append("| (no claim has both of its methods yet) | | | |")
+        lines.append("")
+    else:
+        lines += ["No run has both transfer scenarios yet.", ""]
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out_dir / "report.md").write_text("\n".join(lines))
+    return summary

@@ -1,0 +1,111 @@
+"""The chapter-4 report: tables against an independent computation, missing methods named, ranking verdicts."""
+
+from __future__ import annotations
+
+import json
+import math
+import runpy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from peginsert.pipelines.ch4_report import EXPERIMENTS, ranking_verdicts, scenario_table, write_report
+from peginsert.pipelines.evaluation import write_csv
+from peginsert.pipelines.transfer import SCENARIOS, THESIS_TABLES
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _row(method, part, board, rate, seed, tc=1, time_s=2.0):
+    s = round(20 * rate)
+    return {"method": method, "part": part, "board": board, "test_case": tc, "l_xy_mm": 0.0, "l_psi_deg": 0.0,
+            "trials": 20, "successes": s, "success_rate": s / 20, "mean_time_s": time_s if s else math.nan,
+            "std_time_s": 0.0, "seed": seed}
+
+
+def _write_run(root: Path, experiment: str, method: str, seed: int, rate: float) -> None:
+    """One finished run: 7 test cases and the three scenarios, every object at `rate` (+0.05 per object index)."""
+    run = root / experiment / f"seed{seed}"
+    write_csv([_row(method, "part1", "pcb1", rate, seed, tc=tc) for tc in range(1, 8)], run / "eval.csv")
+    for name, spec in SCENARIOS.items():
+        rows = []
+        for i, c in enumerate(THESIS_TABLES[name]["columns"]):
+            part, board = (spec.parts[0], c) if spec.column == "board" else (c, spec.boards[0] or "default")
+            rows.append(_row(method, part, board, min(1.0, rate + 0.05 * i), seed))
+        write_csv(rows, run / "transfer" / name / "eval.csv")
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    root = tmp_path_factory.mktemp("results")
+    for seed, rate in enumerate((0.9, 0.8, 1.0)):
+        _write_run(root, EXPERIMENTS["MVDeepMDP"], "mvdeepmdp_cpu", seed, rate)
+    for seed, rate in enumerate((0.1, 0.2)):
+        _write_run(root, EXPERIMENTS["DrQ"], "drq_cpu", seed, rate)
+    out = root / "chapter4"
+    summary = write_report(root, out, reps=100)
+    return root, out, summary
+
+
+def test_tables_show_mean_and_range_over_seeds_beside_the_thesis(report):
+    _, out, summary = report
+    text = (out / "report.md").read_text()
+    assert summary["seeds"] == {"MVDeepMDP": ["seed0", "seed1", "seed2"], "DrQ": ["seed0", "seed1"]}
+    # Table 4.2, first object (Type 2): MVDeepMDP seeds 90/80/100 -> 90 [80-100]; thesis 87
+    row = next(line for line in text.splitlines() if line.startswith("| MVDeepMDP | 90 [80-100] | 87 |"))
+    assert "| 93 [85-100] | 100 |" in row  # Type 3: +5 per object index (capped at 100), thesis 100
+    # methods without results are listed as missing with their command, and get no numbers
+    assert "missing: run `make results-ch4-svea`" in text
+    assert not any(line.startswith("| SVEA | 4") for line in text.splitlines())
+    for name in SCENARIOS:
+        for kind in ("bars", "intervals", "profiles"):
+            assert (out / f"{name}_{kind}.png").stat().st_size > 0
+
+
+def test_test_case_section_checks_tc1_at_80_percent(report):
+    text = (report[1] / "report.md").read_text()
+    assert "| MVDeepMDP | 3 | 90 [80-100] |" in text and text.count("| pass |") == 1
+    assert "| DrQ | 2 | 15 [10-20] |" in text and "FAIL (15 %)" in text
+
+
+def test_aggregates_match_an_independent_mean(report):
+    _, _, summary = report
+    agg = summary["scenarios"]["transferability"]
+    expected = np.mean([min(1.0, r + 0.05 * i) for r in (0.9, 0.8, 1.0) for i in range(6)])
+    assert agg["methods"]["MVDeepMDP"]["mean"][0] == pytest.approx(expected, abs=1e-6)
+    assert agg["methods"]["MVDeepMDP"]["runs"] == 3 and agg["methods"]["DrQ"]["runs"] == 2
+    assert agg["improvement"]["DrQ"][0] == pytest.approx(1.0)  # every MVDeepMDP score above every DrQ one
+    # pooled transfer: robustness (2 objects) + transferability (6)
+    assert summary["transfer"]["methods"]["DrQ"]["conditions"] == 8
+    assert [v["claim"] for v in summary["ranking"]] == []  # DrQ is two tiers below: no adjacent claim yet
+    assert json.loads((report[1] / "summary.json").read_text())["seeds"] == summary["seeds"]
+
+
+def test_ranking_verdicts_follow_the_intervals():
+    iqm = {"MVDeepMDP": [0.9, 0.85, 0.95], "SVEA": [0.88, 0.8, 0.93], "DBC": [0.5, 0.4, 0.6],
+           "DeepMDP": [0.7, 0.65, 0.75], "PAD": [0.3, 0.2, 0.45], "SAC": [0.1, 0.0, 0.2], "DrQ": [0.5, 0.4, 0.55]}
+    verdicts = {v["claim"]: v["verdict"] for v in ranking_verdicts({m: {"iqm": x} for m, x in iqm.items()})}
+    assert verdicts == {
+        "MVDeepMDP >= SVEA": "consistent", "MVDeepMDP >= DBC": "confirmed",
+        "SVEA > DeepMDP": "confirmed", "SVEA > PAD": "confirmed",
+        "DBC > DeepMDP": "reversed", "DBC > PAD": "unresolved",
+        "DeepMDP > SAC": "confirmed", "DeepMDP > DrQ": "confirmed",
+        "PAD > SAC": "unresolved", "PAD > DrQ": "unresolved",
+    }
+
+
+def test_time_table_uses_finite_times_only():
+    rows = {"SAC": [_row("sac_cpu", "part1", "pcba1", 0.0, 0), _row("sac_cpu", "part1", "pcba1", 0.5, 1, time_s=3.0),
+                    _row("sac_cpu", "part1", "pcb2", 0.0, 0)]}
+    table = scenario_table("robustness", rows, "mean_time_s").splitlines()
+    assert table[0] == "| Mean time [s] | PCBA Layout 1 | (thesis) | PCB Layout 2 | (thesis) |"
+    sac = next(line for line in table if line.startswith("| SAC |"))
+    assert sac == "| SAC | 3.00 | 8.94 | - | 5.25 |"  # failed seeds have no time; thesis SAC row beside
+    assert any(line.startswith("| MVDeepMDP | - | 1.81 |") for line in table)  # thesis-only rows kept
+
+
+def test_script_reports_an_empty_results_folder_with_exit_1(tmp_path):
+    main = runpy.run_path(str(ROOT / "scripts" / "ch4_report.py"), run_name="ch4_report_script")["main"]
+    assert main(["--results", str(tmp_path), "--out", str(tmp_path / "out"), "--reps", "100"]) == 1
+    assert "missing: run `make results-ch4-sac`" in (tmp_path / "out" / "report.md").read_text()
