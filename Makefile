@@ -138,7 +138,8 @@ results-chapter3: setup
 	$(PY) scripts/ch3_report.py --results results --out results/chapter3
 # --- Chapter 4 (issue 10): each method trained on part1/pcb1 in `realistic`, then evaluated, in the same job,
 # on the 7 test cases and zero-shot on Tables 4.1-4.3 (robustness, transferability, cross-domain; TC1,
-# CH4_SCENARIO_TRIALS trials per part/board: 20, not the thesis' 100, so one run's scenarios take ~20 min).
+# CH4_SCENARIO_TRIALS trials per part/board: 20, not the thesis' 100, so one run's scenarios take ~20 min), then
+# fine-tuned for 100 episodes on every Table 4.2 part under 90 % zero-shot (Fig. 4.3, scripts/adapt.py).
 # The representation learners train at the chapter-4 disturbance of their presets (l_xy 5 mm / l_psi 15 deg,
 # §4.2.1); SAC is the chapter-3 sac_cpu run, as the thesis reuses its chapter-3 checkpoint (§4.3). Rerunning a
 # target skips every seed already under results/ and resumes the others (CH4_SEEDS picks seeds).
@@ -147,7 +148,7 @@ CH4_JOBS ?= 1
 CH4_SCENARIO_TRIALS ?= 20
 CH4_METHODS := sac drq svea pad deepmdp dbc
 ch4_experiment = $(EXPERIMENT) $(1) --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) \
-	--scenarios robustness transferability cross_domain --scenario-trials $(CH4_SCENARIO_TRIALS) \
+	--scenarios robustness transferability cross_domain adaptation --scenario-trials $(CH4_SCENARIO_TRIALS) \
 	-- $(2) uncertainty=realistic
 .PHONY: results-ch4-train results-chapter4 $(CH4_METHODS:%=results-ch4-%)
 results-ch4-sac: setup

@@ -22,6 +22,7 @@ env_transforms: []  # TorchRL transforms on the training env (_target_ + args); 
 threads: 1          # torch threads of the learner (the actor process steps the env on the other core)
 progress: true
 resume: null        # a checkpoint path, or "auto": this run directory's checkpoints/last.pt if present
+init_from: null     # another run's checkpoint: start from its weights and optimizer states (fine-tuning, scripts/adapt.py)
 report:
   baselines_dir: outputs/baselines/part1_pcb1   # eval.csv files of `make baselines`, shown next to the agent
 

@@ -6,7 +6,7 @@
             sample -> updater.update(batch) -> priorities from the TD error
         push the new policy weights to the actors (RayCollector: to the actor that delivered the batch, by
             the collector itself when the learner asks for the next one)
-        log (tqdm + TorchRL loggers), checkpoint, stop at `total_env_steps`
+        log (tqdm + TorchRL loggers), checkpoint, stop at `total_env_steps` (or at `max_episodes` episodes)
 
 The updater is anything with `update(batch) -> dict` that writes `td_error` into the batch and has
 `state_dict`/`load_state_dict` (optimizer states and update counter) and an `optimizers` mapping (name ->
@@ -95,13 +95,15 @@ class OffPolicyLoop:
                  run_dir: str | Path, total_env_steps: int, learning_starts: int = 400,
                  updates_per_batch: int = 1, log_every_env_steps: int = 1000,
                  checkpoint_every_env_steps: int = 5000, save_buffer: bool = False, success_window: int = 50,
+                 max_episodes: int | None = None,
                  config: Mapping | None = None, progress: bool = True,
                  on_log: Callable[[dict], None] | None = None, shutdown_timeout_s: float = 10.0,
                  failure_shutdown_timeout_s: float = 2.0):
-        if updates_per_batch < 0 or total_env_steps < 1:
+        if updates_per_batch < 0 or total_env_steps < 1 or (max_episodes is not None and max_episodes < 1):
             collector.shutdown()  # the loop owns the running actors: none may outlive a failed construction
-            raise ValueError(f"need updates_per_batch >= 0 and total_env_steps >= 1, got {updates_per_batch}, "
-                             f"{total_env_steps}")
+            raise ValueError(f"need updates_per_batch >= 0, total_env_steps >= 1 and max_episodes None or >= 1, got "
+                             f"{updates_per_batch}, {total_env_steps}, {max_episodes}")
+        self.max_episodes = None if max_episodes is None else int(max_episodes)
         self.collector, self.buffer, self.updater = collector, buffer, updater
         self.modules = dict(modules)
         self.loggers = loggers
@@ -118,6 +120,7 @@ class OffPolicyLoop:
         self.counters = {"env_steps": 0, "updates": 0, "episodes": 0, "successes": 0, "wall_time_s": 0.0}
         self.recent_success = collections.deque(maxlen=success_window)
         self.history: list[dict] = []
+        self.episode_log: list[dict] = []  # every finished episode: episode (1-based), env_steps, success
         self.shutdown_timeout_s = float(shutdown_timeout_s)
         self.failure_shutdown_timeout_s = float(failure_shutdown_timeout_s)
         self._closed = False
@@ -137,7 +140,8 @@ class OffPolicyLoop:
 
     def save(self) -> Path:
         counters = dict(self.counters, num_updates=int(getattr(self.updater, "num_updates", 0)))
-        extra = {"recent_success": [float(x) for x in self.recent_success], "history": self.history}
+        extra = {"recent_success": [float(x) for x in self.recent_success], "history": self.history,
+                 "episode_log": self.episode_log}
         path = save_checkpoint(self.checkpoint_path, modules=self.modules, optimizers=self._optimizers(),
                                counters=counters, config=self.config,
                                replay_buffer=self.buffer if self.save_buffer else None, extra=extra)
@@ -153,9 +157,20 @@ class OffPolicyLoop:
         self.counters.update(counters)
         self.recent_success.extend(state["extra"].get("recent_success", []))
         self.history = list(state["extra"].get("history", []))
+        self.episode_log = list(state["extra"].get("episode_log", []))
         self._consistent = True
         log.info(f"resumed from {state['path']} at env step {self.counters['env_steps']}, "
                  f"update {self.updater.num_updates}")
+
+    def initialize_from(self, path: str | Path) -> None:
+        """Start from another run's weights and optimizer states (fine-tuning: same hyperparameters, learning
+        goes on), with this run's own counters, history and episodes starting at zero."""
+        self._consistent = False
+        state = load_checkpoint(path, modules=self.modules, optimizers=self._optimizers(), restore_rng=False)
+        self._consistent = True
+        if not pushes_weights_itself(self.collector):  # the actors act with these weights from the first batch
+            self.collector.update_policy_weights_()
+        log.info(f"initialized from {state['path']} (trained {state['counters'].get('env_steps', '?')} env steps)")
 
     # --- lifetime ------------------------------------------------------------------------------------
     def close(self, failed: bool = False) -> None:
@@ -258,7 +273,11 @@ class OffPolicyLoop:
         done = data.get(("next", "done")).reshape(-1)
         if done.any():
             success = data.get(("next", "success")).reshape(-1)[done]
-            self.counters["episodes"] += int(done.sum())
+            steps = self.counters["env_steps"]
+            for s in success:
+                self.counters["episodes"] += 1
+                self.episode_log.append({"episode": self.counters["episodes"], "env_steps": steps,
+                                         "success": float(s)})
             self.counters["successes"] += int(success.sum())
             self.recent_success.extend(float(s) for s in success)
 
@@ -338,7 +357,9 @@ class OffPolicyLoop:
                 self.counters["wall_time_s"] = time.time() - start
                 bar.update(data.numel())
                 steps = self.counters["env_steps"]
-                if steps - last_log >= self.log_every or steps >= self.total_env_steps:
+                last_batch = steps >= self.total_env_steps or (self.max_episodes is not None
+                                                               and self.counters["episodes"] >= self.max_episodes)
+                if steps - last_log >= self.log_every or last_batch:
                     now = time.time()
                     row = {"env_steps": steps, "updates": self.counters["updates"],
                            "wall_time_s": self.counters["wall_time_s"],
@@ -359,7 +380,7 @@ class OffPolicyLoop:
                 if steps - last_ckpt >= self.checkpoint_every:
                     self.save()
                     last_ckpt = steps
-                if steps >= self.total_env_steps:
+                if last_batch:
                     break
         self.save()
         self._check_stop()  # asked to stop during the last batch: exit non-zero (the state is saved)

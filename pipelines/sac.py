@@ -17,6 +17,7 @@ pieces it would configure (SACLoss, SoftUpdate, collectors, PER, loggers) are us
 
 from __future__ import annotations
 
+import csv
 import json
 import random
 from pathlib import Path
@@ -87,20 +88,34 @@ def final_evaluation(cfg: DictConfig, policy, env_kwargs: dict[str, Any], run_di
 
 def run_and_report(cfg: DictConfig, run_dir: Path, loop: OffPolicyLoop, policy, env_kwargs: dict[str, Any]) -> dict:
     """Resume if asked, run the learner loop, evaluate `policy` on the test cases and write the report.
-    The resume happens inside `loop.run()`, so a failing one shuts the actors down too."""
+    The resume happens inside `loop.run()`, so a failing one shuts the actors down too. `init_from` (a
+    checkpoint of another run: fine-tuning) sets the starting weights when there is nothing to resume."""
     resume_from = None
     if cfg.resume:
         path = loop.checkpoint_path if cfg.resume == "auto" else Path(cfg.resume)
         if path.exists() or cfg.resume != "auto":
             resume_from = path
+    init_from = cfg.get("init_from")
+    if resume_from is None and init_from:
+        loop.initialize_from(init_from)
     summary = loop.run(resume_from=resume_from)
     (run_dir / "history.json").write_text(json.dumps(loop.history))
+    write_episode_log(loop.episode_log, run_dir / "episodes.csv")
     rows = final_evaluation(cfg, policy, env_kwargs, run_dir) if cfg.eval.trials > 0 else []
     summary = {k: float(v) for k, v in summary.items()}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     write_run_report(run_dir, name=str(cfg.pipeline.name), history=loop.history, rows=rows, summary=summary,
                      baselines_dir=cfg.report.baselines_dir)
     return summary
+
+
+def write_episode_log(episodes: list[dict], path: Path) -> Path:
+    """`episodes.csv`: one row per finished training episode (episode, env_steps, success)."""
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=["episode", "env_steps", "success"])
+        writer.writeheader()
+        writer.writerows(episodes)
+    return path
 
 
 def train(cfg: DictConfig, run_dir: str | Path) -> dict:

@@ -52,14 +52,30 @@ def run_commands(name: str, args: argparse.Namespace) -> list[tuple[str, list[st
     return runs
 
 
-def scenario_command(run_dir: Path, scenarios: list[str], trials: int) -> list[str]:
-    """The zero-shot scenario evaluation of one trained run (scripts/transfer_eval.py, on its checkpoint)."""
-    return [sys.executable, str(ROOT / "scripts" / "transfer_eval.py"), str(run_dir), "--scenarios", *scenarios,
-            "--trials", str(trials), "--no-progress"]
+ADAPTATION = "adaptation"  # the pseudo-scenario of test-time adaptation (scripts/adapt.py), after transferability
+ADAPT_BELOW, ADAPT_EPISODES = 0.9, 100  # issue 10: fine-tune on every part under 90 % zero-shot, for 100 episodes
+
+
+def scenario_commands(run_dir: Path, scenarios: list[str], trials: int) -> list[list[str]]:
+    """The zero-shot scenario evaluation of one trained run (scripts/transfer_eval.py, on its checkpoint), then,
+    with `adaptation`, the fine-tuning on the transferability parts it fails (scripts/adapt.py)."""
+    zero_shot = [s for s in scenarios if s != ADAPTATION]
+    commands = [[sys.executable, str(ROOT / "scripts" / "transfer_eval.py"), str(run_dir), "--scenarios",
+                 *zero_shot, "--trials", str(trials), "--no-progress"]] if zero_shot else []
+    if ADAPTATION in scenarios:
+        commands.append([sys.executable, str(ROOT / "scripts" / "adapt.py"), str(run_dir), "--below",
+                         str(ADAPT_BELOW), "--episodes", str(ADAPT_EPISODES), "--trials", str(trials), "--no-progress"])
+    return commands
+
+
+def scenario_done(folder: Path, scenario: str) -> bool:
+    if scenario == ADAPTATION:
+        return (folder / "adaptation" / "summary.json").exists()
+    return (folder / "transfer" / scenario / "eval.csv").exists()
 
 
 def scenarios_done(folder: Path, scenarios: list[str]) -> bool:
-    return all((folder / "transfer" / s / "eval.csv").exists() for s in scenarios)
+    return all(scenario_done(folder, s) for s in scenarios)
 
 
 def finished(run_dir: Path, evaluation_only: bool, scenarios: list[str] = ()) -> bool:
@@ -83,7 +99,9 @@ def collect(run_dir: Path, dest: Path) -> None:
         if (run_dir / file).exists():
             shutil.copy2(run_dir / file, dest / file)
     transfer = run_dir / "transfer"
-    for file in [*transfer.glob("*/eval.csv"), *transfer.glob("transfer.md")]:
+    adaptation = run_dir / ADAPTATION
+    for file in [*transfer.glob("*/eval.csv"), *transfer.glob("transfer.md"), *adaptation.glob("*/episodes.csv"),
+                 *adaptation.glob("*/eval.csv"), *adaptation.glob("summary.json"), *adaptation.glob("adaptation.*")]:
         target = dest / file.relative_to(run_dir)
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(file, target)
@@ -126,7 +144,9 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=1, help="runs at the same time (default 1)")
     parser.add_argument("--scenarios", nargs="+", default=[], metavar="SCENARIO",
                         help="training runs: zero-shot scenarios (scripts/transfer_eval.py) each run evaluates "
-                             "before it counts as done: robustness transferability cross_domain")
+                             "before it counts as done: robustness transferability cross_domain, and adaptation "
+                             f"(scripts/adapt.py: {ADAPT_EPISODES} fine-tuning episodes on every transferability "
+                             f"part under {ADAPT_BELOW:.0%} zero-shot; needs transferability)")
     parser.add_argument("--scenario-trials", type=int, default=100, help="trials per scenario cell (default 100)")
     argv = sys.argv[1:]
     split = argv.index("--") if "--" in argv else len(argv)
@@ -138,9 +158,12 @@ def main() -> None:
         parser.error("--scenarios evaluates trained runs' checkpoints; the scripted --methods have none")
     from peginsert.pipelines.transfer import SCENARIOS
 
-    unknown = sorted(set(args.scenarios) - set(SCENARIOS))
+    unknown = sorted(set(args.scenarios) - set(SCENARIOS) - {ADAPTATION})
     if unknown:
-        parser.error(f"unknown scenario(s) {unknown}; choose from {sorted(SCENARIOS)}")
+        parser.error(f"unknown scenario(s) {unknown}; choose from {sorted([*SCENARIOS, ADAPTATION])}")
+    if ADAPTATION in args.scenarios and "transferability" not in args.scenarios:
+        parser.error("the adaptation scenario fine-tunes on the parts the run fails in transferability: "
+                     "add transferability to --scenarios")
     runs = run_commands(args.name, args)
     results = ROOT / "results" / args.name
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
@@ -159,7 +182,12 @@ def main() -> None:
             continue
         steps = [] if finished(run_dir, evaluation_only) else [cmd]
         if scenarios:
-            steps.append(scenario_command(run_dir, scenarios, args.scenario_trials))
+            # zero-shot: all of them again if one is missing (transfer.md holds every table); adaptation if missing
+            zero_shot = [s for s in scenarios if s != ADAPTATION]
+            todo = zero_shot if not scenarios_done(run_dir, zero_shot) else []
+            if ADAPTATION in scenarios and not scenario_done(run_dir, ADAPTATION):
+                todo.append(ADAPTATION)
+            steps += scenario_commands(run_dir, todo, args.scenario_trials)
         pending.append((label, run_dir, steps))
     active, failed = [], []
     start = time.time()

@@ -34,6 +34,14 @@ def run_experiment(tmp_path, monkeypatch):
         "    (run / 'transfer' / s).mkdir(parents=True, exist_ok=True)\n"
         "    (run / 'transfer' / s / 'eval.csv').write_text(f'scenario,trials\\n{s},{sys.argv[j + 1]}\\n')\n"
         "(run / 'transfer' / 'transfer.md').write_text('tables')\n")
+    # A stand-in for scripts/adapt.py: needs the transferability table, writes adaptation/summary.json.
+    (tmp_path / "scripts" / "adapt.py").write_text(
+        "import sys\nfrom pathlib import Path\n"
+        "run = Path(sys.argv[1]); below = sys.argv[sys.argv.index('--below') + 1]\n"
+        "assert (run / 'transfer' / 'transferability' / 'eval.csv').exists(), 'adapted before the zero-shot table'\n"
+        "(run / 'adaptation' / 'part2').mkdir(parents=True, exist_ok=True)\n"
+        "(run / 'adaptation' / 'part2' / 'episodes.csv').write_text('episode,env_steps,success\\n1,10,1.0\\n')\n"
+        "(run / 'adaptation' / 'summary.json').write_text(f'{{\"below\": {below}}}')\n")
     return module
 
 
@@ -109,3 +117,38 @@ def test_unknown_scenario_and_scenarios_for_baselines_are_refused(run_experiment
     with pytest.raises(SystemExit):
         run_experiment.main()
     assert "scripted --methods have none" in capsys.readouterr().err
+
+
+def test_adaptation_runs_after_the_zero_shot_tables_and_is_collected(run_experiment, tmp_path, monkeypatch, capsys):
+    argv = ["run_experiment.py", "exp", "--seeds", "0", "--scenarios", "transferability", "adaptation"]
+    monkeypatch.setattr(sys, "argv", argv)
+    run_experiment.main()
+    out = capsys.readouterr().out
+    assert out.index("train.py") < out.index("transfer_eval.py") < out.index("adapt.py")
+    seed0 = tmp_path / "results" / "exp" / "seed0"
+    assert json.loads((seed0 / "adaptation" / "summary.json").read_text()) == {"below": 0.9}
+    assert (seed0 / "adaptation" / "part2" / "episodes.csv").read_text().startswith("episode,env_steps,success")
+    run_experiment.main()  # complete now: skipped
+    assert "seed0 already in" in capsys.readouterr().out
+
+
+def test_a_run_missing_only_its_adaptation_runs_adapt_alone(run_experiment, tmp_path, monkeypatch, capsys):
+    run_dir = tmp_path / "outputs" / "experiments" / "exp" / "seed0"
+    (run_dir / "transfer" / "transferability").mkdir(parents=True)
+    (run_dir / "transfer" / "transferability" / "eval.csv").write_text("scenario,trials\ntransferability,3\n")
+    (run_dir / "eval.csv").write_text("test_case,success_rate\n1,0.75\n")
+    (run_dir / "summary.json").write_text("{}")
+    monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0", "--scenarios", "transferability",
+                                      "adaptation"])
+    run_experiment.main()
+    out = capsys.readouterr().out
+    assert "adapt.py" in out and "train.py" not in out and "transfer_eval.py" not in out
+    assert (tmp_path / "results" / "exp" / "seed0" / "adaptation" / "summary.json").exists()
+
+
+def test_adaptation_without_transferability_is_refused(run_experiment, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0", "--scenarios", "adaptation"])
+    with pytest.raises(SystemExit):
+        run_experiment.main()
+    assert "add transferability to --scenarios" in capsys.readouterr().err
+

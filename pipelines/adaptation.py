@@ -1,0 +1,144 @@
+"""Test-time adaptation (thesis §4.3.2, Fig. 4.3): fine-tune a trained run on a part it fails zero-shot.
+
+:func:`finetune` loads a run's config and checkpoint, swaps the training env's part (on its default board) and
+trains on with the run's own hyperparameters for ``episodes`` episodes (``train.max_episodes``; ``init_from``:
+the run's weights and optimizer states), then evaluates test case 1 with ``trials`` trials. Two choices the thesis
+leaves open, as the replay buffer starts empty: no random exploration frames (the pre-trained policy acts from the
+first step), and learning from the first full batch (``train.learning_starts = buffer.batch_size``).
+
+Episodes to first 100 %: the first episode at which the last ``WINDOW`` fine-tuning episodes all succeeded (None
+when that never happens within the budget); the curve is that rolling success rate per episode.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from hydra.utils import get_method
+from omegaconf import DictConfig, OmegaConf
+
+from peginsert.pipelines.eval_report import save_figure
+from peginsert.pipelines.evaluation import load_rows
+from peginsert.pipelines.transfer import SCENARIOS, load_run_config
+
+__all__ = ["WINDOW", "episodes_to_first_full", "finetune", "finetune_config", "parts_below", "rolling_success",
+           "write_adaptation_report"]
+
+WINDOW = 10
+
+
+def rolling_success(successes: Sequence[float], window: int = WINDOW) -> list[float]:
+    """Mean success of the last `window` episodes (fewer at the start), one value per episode."""
+    out = []
+    for i in range(len(successes)):
+        recent = successes[max(0, i + 1 - window):i + 1]
+        out.append(sum(recent) / len(recent))
+    return out
+
+
+def episodes_to_first_full(successes: Sequence[float], window: int = WINDOW) -> int | None:
+    """1-based episode at which `window` consecutive episodes have succeeded for the first time."""
+    streak = 0
+    for i, s in enumerate(successes):
+        streak = streak + 1 if s >= 1.0 else 0
+        if streak >= window:
+            return i + 1
+    return None
+
+
+def parts_below(run_dir: str | Path, threshold: float, scenarios: Sequence[str] = ("transferability",)) -> list[str]:
+    """Parts whose zero-shot success on test case 1 (`<run>/transfer/<scenario>/eval.csv`) is below `threshold`."""
+    parts = []
+    for name in scenarios:
+        if name not in SCENARIOS:
+            raise ValueError(f"unknown scenario {name!r}; choose from {sorted(SCENARIOS)}")
+        path = Path(run_dir) / "transfer" / name / "eval.csv"
+        if not path.exists():
+            raise FileNotFoundError(f"{path}: evaluate the run zero-shot first (scripts/transfer_eval.py "
+                                    f"{run_dir} --scenarios {name})")
+        parts += [r["part"] for r in load_rows(path) if int(r["test_case"]) == 1 and r["success_rate"] < threshold]
+    return list(dict.fromkeys(parts))
+
+
+def finetune_config(cfg: DictConfig, part: str, checkpoint: str | Path, episodes: int, trials: int) -> DictConfig:
+    """The run's config for fine-tuning on `part` (module docstring), evaluated on test case 1."""
+    if episodes < 1 or trials < 0:
+        raise ValueError(f"need episodes >= 1 and trials >= 0, got {episodes}, {trials}")
+    c = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
+    c.env.part, c.env.board = part, None
+    c.init_from, c.resume = str(checkpoint), "auto"
+    c.train.max_episodes = int(episodes)
+    c.train.learning_starts = int(c.buffer.batch_size)
+    c.collector.init_random_frames = 0
+    c.eval.test_cases, c.eval.trials, c.eval.parts, c.eval.boards = [1], int(trials), None, None
+    c.eval.record_video = False
+    c.report.baselines_dir = None
+    return c
+
+
+def finetune(run_dir: str | Path, part: str, out_dir: str | Path, *, episodes: int = 100, trials: int = 20,
+             progress: bool = False) -> dict[str, Any]:
+    """Fine-tune `run_dir` on `part` into `out_dir` (a run directory; resumable) and summarise it."""
+    cfg, checkpoint = load_run_config(run_dir)
+    c = finetune_config(cfg, part, checkpoint, episodes, trials)
+    c.progress = bool(progress)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if not (out_dir / "summary.json").exists():  # written last: a finished fine-tune is not repeated
+        get_method(str(c.pipeline.entry))(c, out_dir)
+    return summarize_finetune(out_dir, part)
+
+
+def summarize_finetune(out_dir: str | Path, part: str) -> dict[str, Any]:
+    out_dir = Path(out_dir)
+    with (out_dir / "episodes.csv").open(newline="") as f:
+        successes = [float(r["success"]) for r in csv.DictReader(f)]
+    rows = load_rows(out_dir / "eval.csv") if (out_dir / "eval.csv").exists() else []
+    train = json.loads((out_dir / "summary.json").read_text())
+    return {"part": part, "episodes": len(successes), "env_steps": int(train["env_steps"]),
+            "wall_time_s": float(train["wall_time_s"]),
+            "episodes_to_first_100": episodes_to_first_full(successes),
+            "final_success_tc1": rows[0]["success_rate"] if rows else None,
+            "final_trials": rows[0]["trials"] if rows else 0, "successes": successes}
+
+
+def write_adaptation_report(out_dir: str | Path, results: Sequence[Mapping[str, Any]],
+                            zero_shot: Mapping[str, float], method: str) -> Path:
+    """`summary.json`, `adaptation.md` (one row per part) and `adaptation.png` (rolling success per episode)."""
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "summary.json").write_text(json.dumps({"method": method, "window": WINDOW,
+                                                      "zero_shot_tc1": dict(zero_shot), "parts": list(results)},
+                                                     indent=2) + "\n")
+    lines = [f"# Test-time adaptation of {method} (Fig. 4.3)", "",
+             f"Fine-tuning with the training hyperparameters; episodes to 100 %: first episode ending {WINDOW} "
+             "consecutive successes.", "",
+             "| Part | zero-shot TC1 [%] | fine-tuning episodes | env steps | episodes to 100 % | TC1 after [%] |",
+             "|---|---|---|---|---|---|"]
+    for r in results:
+        z = zero_shot.get(r["part"])
+        after = "-" if r["final_success_tc1"] is None else f"{100 * r['final_success_tc1']:.0f}"
+        lines.append(f"| {r['part']} | {'-' if z is None else f'{100 * z:.0f}'} | {r['episodes']} | {r['env_steps']} "
+                     f"| {r['episodes_to_first_100'] or 'not reached'} | {after} |")
+    if not results:
+        lines.append("| (no part below the threshold: nothing to adapt) | | | | | |")
+    (out_dir / "adaptation.md").write_text("\n".join(lines) + "\n")
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for r in results:
+        curve = rolling_success(r["successes"])
+        ax.plot(range(1, len(curve) + 1), [100 * v for v in curve], label=r["part"])
+    ax.set_xlabel("Fine-tuning episode")
+    ax.set_ylabel(f"Success, last {WINDOW} episodes [%]")
+    ax.set_ylim(-2, 102)
+    ax.set_title(f"Test-time adaptation: {method}", fontsize=9)
+    if results:
+        ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    save_figure(fig, out_dir / "adaptation.png")
+    return out_dir / "adaptation.md"

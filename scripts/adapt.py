@@ -1,0 +1,63 @@
+"""Test-time adaptation (thesis Fig. 4.3): fine-tune a trained run on the parts it fails zero-shot.
+
+    python scripts/adapt.py RUN_DIR --below 0.9                # every Table 4.2 part under 90 % zero-shot (TC1)
+    python scripts/adapt.py RUN_DIR --parts part2 part6 --episodes 100 --trials 100
+
+RUN_DIR holds `checkpoints/last.pt` and `.hydra/config.yaml` (and, for --below, `transfer/transferability/eval.csv`
+from scripts/transfer_eval.py). Each part is fine-tuned into `<out>/<part>/` (a resumable run directory; a
+finished one is not repeated); `<out>/summary.json`, `adaptation.md` and `adaptation.png` summarise them
+(pipelines/adaptation.py). Default out: RUN_DIR/adaptation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control is imported by the env
+
+from peginsert.pipelines.adaptation import finetune, parts_below, write_adaptation_report  # noqa: E402
+from peginsert.pipelines.evaluation import load_rows  # noqa: E402
+from peginsert.pipelines.transfer import load_run_config  # noqa: E402
+
+
+def zero_shot_rates(run_dir: Path) -> dict[str, float]:
+    path = run_dir / "transfer" / "transferability" / "eval.csv"
+    return {r["part"]: r["success_rate"] for r in load_rows(path) if int(r["test_case"]) == 1} if path.exists() else {}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run", type=Path, help="trained run directory")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--parts", nargs="+", help="parts to fine-tune on")
+    which.add_argument("--below", type=float, help="fine-tune on every transferability part under this TC1 success")
+    p.add_argument("--episodes", type=int, default=100, help="fine-tuning episodes per part (thesis: 100)")
+    p.add_argument("--trials", type=int, default=20, help="TC1 trials after fine-tuning (default 20)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default RUN/adaptation)")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    if args.episodes < 1 or args.trials < 0:
+        p.error(f"need --episodes >= 1 and --trials >= 0, got {args.episodes}, {args.trials}")
+    if args.below is not None and not 0.0 < args.below <= 1.0:
+        p.error(f"--below is a success rate in (0, 1], got {args.below}")
+    out = args.out or args.run / "adaptation"
+    try:
+        cfg, _ = load_run_config(args.run)
+        parts = args.parts if args.parts is not None else parts_below(args.run, args.below)
+        results = []
+        for part in parts:
+            print(f"adapt: fine-tuning {args.run} on {part} ({args.episodes} episodes) -> {out / part}", flush=True)
+            results.append(finetune(args.run, part, out / part, episodes=args.episodes, trials=args.trials,
+                                    progress=not args.no_progress))
+    except (FileNotFoundError, KeyError, ValueError) as err:
+        print(f"adapt: {err}", file=sys.stderr)
+        return 2
+    print(write_adaptation_report(out, results, zero_shot_rates(args.run), str(cfg.pipeline.name)).read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,96 @@
+"""Test-time adaptation (Fig. 4.3): the episode counting, which parts are adapted, and a fine-tune end to end."""
+
+from __future__ import annotations
+
+import json
+import runpy
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from peginsert.pipelines.adaptation import (
+    episodes_to_first_full,
+    finetune,
+    finetune_config,
+    parts_below,
+    rolling_success,
+)
+from peginsert.pipelines.evaluation import load_rows, write_csv
+from peginsert.pipelines.sac import train
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = ["progress=false", "eval.trials=0", "train.log_every_env_steps=100", "train.learning_starts=100",
+         "collector.init_random_frames=100", "model.hidden=[64,64]", "report.baselines_dir=null",
+         "pipeline=sac_state", "collector=sync", "train.total_env_steps=200"]
+
+
+def test_rolling_success_and_episodes_to_first_full():
+    s = [0, 1, 1, 0, 1, 1, 1]
+    assert rolling_success(s, window=3) == pytest.approx([0, 0.5, 2 / 3, 2 / 3, 2 / 3, 2 / 3, 1.0])
+    assert episodes_to_first_full(s, window=3) == 7
+    assert episodes_to_first_full(s, window=4) is None
+    assert episodes_to_first_full([1.0] * 10) == 10  # default window: 10 consecutive successes
+
+
+def _row(part, rate, tc=1):
+    return {"method": "m", "part": part, "board": "b", "test_case": tc, "l_xy_mm": 0.0, "l_psi_deg": 0.0,
+            "trials": 10, "successes": round(10 * rate), "success_rate": rate, "mean_time_s": 1.0,
+            "std_time_s": 0.0, "seed": 0}
+
+
+def test_parts_below_reads_the_zero_shot_table(tmp_path):
+    write_csv([_row("part2", 0.5), _row("part3", 0.9), _row("part4", 0.2, tc=2), _row("part5", 0.0)],
+              tmp_path / "transfer" / "transferability" / "eval.csv")
+    assert parts_below(tmp_path, 0.9) == ["part2", "part5"]  # TC1 only; 90 % is not below 90 %
+    with pytest.raises(FileNotFoundError, match="transfer_eval.py"):
+        parts_below(tmp_path / "nope", 0.9)
+    with pytest.raises(ValueError, match="unknown scenario 'moon'"):
+        parts_below(tmp_path, 0.9, scenarios=["moon"])
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base=None):
+        cfg = compose(config_name="train", overrides=SMALL)
+    run = tmp_path_factory.mktemp("run")
+    train(cfg, run)
+    return cfg, run
+
+
+def test_finetune_config_swaps_the_part_and_keeps_the_hyperparameters(trained):
+    cfg, run = trained
+    c = finetune_config(cfg, "part3", run / "checkpoints" / "last.pt", episodes=100, trials=20)
+    assert (c.env.part, c.env.board, c.train.max_episodes, c.collector.init_random_frames) == ("part3", None, 100, 0)
+    assert c.train.learning_starts == cfg.buffer.batch_size and list(c.eval.test_cases) == [1]
+    assert c.init_from == str(run / "checkpoints" / "last.pt") and c.resume == "auto"
+    assert c.train.updates_per_batch == cfg.train.updates_per_batch and c.loss == cfg.loss
+    with pytest.raises(ValueError, match="episodes >= 1"):
+        finetune_config(cfg, "part3", "x", episodes=0, trials=1)
+
+
+def test_finetune_starts_from_the_trained_weights_and_stops_after_its_episodes(trained, tmp_path):
+    _, run = trained
+    out = tmp_path / "part2"
+    result = finetune(run, "part2", out, episodes=1, trials=1)
+    # one episode (<= 100 steps) never fills the 128-transition first batch: no update, so the fine-tuned
+    # checkpoint holds exactly the trained weights it was initialised from
+    assert result["episodes"] == 1 and result["env_steps"] <= 100
+    src = torch.load(run / "checkpoints" / "last.pt", weights_only=True)["modules"]
+    dst = torch.load(out / "checkpoints" / "last.pt", weights_only=True)["modules"]
+    assert src.keys() == dst.keys()
+    for name in src:
+        for key, value in src[name].items():
+            torch.testing.assert_close(dst[name][key], value, rtol=0, atol=0)
+    rows = load_rows(out / "eval.csv")
+    assert [(r["part"], r["test_case"], r["trials"]) for r in rows] == [("part2", 1, 1)]
+    assert result["final_success_tc1"] == rows[0]["success_rate"]
+
+    main = runpy.run_path(str(ROOT / "scripts" / "adapt.py"), run_name="adapt_script")["main"]
+    assert main([str(run), "--parts", "part2", "--episodes", "1", "--trials", "1", "--out", str(tmp_path),
+                 "--no-progress"]) == 0  # part2 is finished: summarised, not fine-tuned again
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert [p["part"] for p in summary["parts"]] == ["part2"] and summary["parts"][0]["episodes"] == 1
+    assert "| part2 | - | 1 |" in (tmp_path / "adaptation.md").read_text()
+    assert (tmp_path / "adaptation.png").stat().st_size > 0
