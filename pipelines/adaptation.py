@@ -6,6 +6,10 @@ the run's weights and optimizer states), then evaluates test case 1 with ``trial
 leaves open, as the replay buffer starts empty: no random exploration frames (the pre-trained policy acts from the
 first step), and learning from the first full batch (``train.learning_starts = buffer.batch_size``).
 
+PAD's own adaptation (:func:`pad_adapt`, reported beside the fine-tuning): no reward and no policy update, only
+:func:`peginsert.components.pad.adapt_encoder` for ``steps`` env steps on the part's test-case-1 env (another
+seed than the evaluation's), then the same test-case-1 evaluation with the adapted encoder, frozen.
+
 Episodes to first 100 %: the first episode at which the last ``WINDOW`` fine-tuning episodes all succeeded (None
 when that never happens within the budget); the curve is that rolling success rate per episode.
 """
@@ -25,8 +29,8 @@ from peginsert.pipelines.eval_report import save_figure
 from peginsert.pipelines.evaluation import load_rows
 from peginsert.pipelines.transfer import SCENARIOS, load_run_config
 
-__all__ = ["WINDOW", "episodes_to_first_full", "finetune", "finetune_config", "parts_below", "rolling_success",
-           "write_adaptation_report"]
+__all__ = ["WINDOW", "episodes_to_first_full", "finetune", "finetune_config", "is_pad_run", "pad_adapt", "parts_below",
+           "rolling_success", "write_adaptation_report"]
 
 WINDOW = 10
 
@@ -106,6 +110,56 @@ def summarize_finetune(out_dir: str | Path, part: str) -> dict[str, Any]:
             "final_trials": rows[0]["trials"] if rows else 0, "successes": successes}
 
 
+PAD_ADAPTATION_SEED = 10_000  # the adaptation episodes' seeds differ from the evaluation's (base seed 0)
+
+
+def is_pad_run(cfg: DictConfig) -> bool:
+    return str(cfg.loss.get("_target_", "")).endswith("pad.make_pad_updater")
+
+
+def pad_adapt(run_dir: str | Path, part: str, out_dir: str | Path, *, steps: int = 1000, trials: int = 20,
+              progress: bool = False) -> dict[str, Any]:
+    """PAD's reward-free test-time adaptation of a PAD run on `part` (module docstring); writes
+    `<out_dir>/eval.csv` and `losses.csv` and returns the summary."""
+    import torch
+
+    from peginsert.components.pad import InverseDynamicsLoss, adapt_encoder
+    from peginsert.envs import make_env
+    from peginsert.pipelines.env_factory import EvalPolicy, cell_env_kwargs, eval_transform
+    from peginsert.pipelines.evaluation import ConstantPolicyFactory, evaluate, write_csv
+    from peginsert.pipelines.sac import load_agent
+
+    cfg, checkpoint = load_run_config(run_dir)
+    if not is_pad_run(cfg):
+        raise ValueError(f"{run_dir} is a {cfg.pipeline.name} run; PAD's adaptation needs a PAD run (pipeline=pad*)")
+    if eval_transform(cfg) is not None:
+        raise ValueError("pad_adapt steps the raw env: the run's env_transforms must be empty, got "
+                         f"{list(cfg.env_transforms)}")
+    torch.set_num_threads(int(cfg.get("threads", 1)))
+    modules, updater = load_agent(cfg, checkpoint)
+    loss = next(o.loss for o in updater.objectives if isinstance(o.loss, InverseDynamicsLoss))
+    env_kwargs = cell_env_kwargs(OmegaConf.to_container(cfg.env, resolve=True))
+    env = make_env(part=part, test_case=1, seed=PAD_ADAPTATION_SEED, **env_kwargs)
+    try:
+        losses = adapt_encoder(env, modules.policy, modules.encoder, loss, steps=int(steps),
+                               augmentation=updater.augmentation)
+    finally:
+        env.close()
+    policy = EvalPolicy(modules.policy, None)
+    policy.eval()
+    rows = evaluate(ConstantPolicyFactory(policy), parts=[part], boards=[None], test_cases=[1], trials=int(trials),
+                    seed=int(cfg.eval.seed), env_kwargs=env_kwargs, method_name=f"{cfg.pipeline.name}_pad_adapted",
+                    progress=progress)
+    out_dir = Path(out_dir)
+    write_csv(rows, out_dir / "eval.csv")
+    with (out_dir / "losses.csv").open("w", newline="") as f:
+        csv.writer(f).writerows([["step", "inverse_dynamics_loss"], *enumerate(losses, 1)])
+    summary = {"steps": int(steps), "final_success_tc1": rows[0]["success_rate"], "final_trials": int(trials),
+               "loss_first": losses[0] if losses else None, "loss_last": losses[-1] if losses else None}
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
 def write_adaptation_report(out_dir: str | Path, results: Sequence[Mapping[str, Any]],
                             zero_shot: Mapping[str, float], method: str) -> Path:
     """`summary.json`, `adaptation.md` (one row per part) and `adaptation.png` (rolling success per episode)."""
@@ -119,15 +173,18 @@ def write_adaptation_report(out_dir: str | Path, results: Sequence[Mapping[str, 
     lines = [f"# Test-time adaptation of {method} (Fig. 4.3)", "",
              f"Fine-tuning with the training hyperparameters; episodes to 100 %: first episode ending {WINDOW} "
              "consecutive successes.", "",
-             "| Part | zero-shot TC1 [%] | fine-tuning episodes | env steps | episodes to 100 % | TC1 after [%] |",
-             "|---|---|---|---|---|---|"]
+             "| Part | zero-shot TC1 [%] | fine-tuning episodes | env steps | episodes to 100 % | TC1 after [%] "
+             "| PAD reward-free: steps, TC1 after [%] |",
+             "|---|---|---|---|---|---|---|"]
     for r in results:
         z = zero_shot.get(r["part"])
         after = "-" if r["final_success_tc1"] is None else f"{100 * r['final_success_tc1']:.0f}"
+        pad = r.get("pad")
+        pad_text = "-" if pad is None else f"{pad['steps']}, {100 * pad['final_success_tc1']:.0f}"
         lines.append(f"| {r['part']} | {'-' if z is None else f'{100 * z:.0f}'} | {r['episodes']} | {r['env_steps']} "
-                     f"| {r['episodes_to_first_100'] or 'not reached'} | {after} |")
+                     f"| {r['episodes_to_first_100'] or 'not reached'} | {after} | {pad_text} |")
     if not results:
-        lines.append("| (no part below the threshold: nothing to adapt) | | | | | |")
+        lines.append("| (no part below the threshold: nothing to adapt) | | | | | | |")
     (out_dir / "adaptation.md").write_text("\n".join(lines) + "\n")
     fig, ax = plt.subplots(figsize=(6, 3.5))
     for r in results:

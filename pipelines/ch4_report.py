@@ -29,7 +29,7 @@ from peginsert.pipelines.evaluation import load_rows
 from peginsert.pipelines.rliable_stats import aggregate, improvement, score_matrices
 from peginsert.pipelines.transfer import SCENARIOS, THESIS_TABLES
 
-__all__ = ["EXPERIMENTS", "TIERS", "load_method_runs", "ranking_verdicts", "scenario_table", "write_report"]
+__all__ = ["EXPERIMENTS", "TIERS", "load_adaptation", "load_method_runs", "ranking_verdicts", "scenario_table", "write_report"]
 
 #: thesis label -> results folder of its chapter-4 experiment (made by `make results-ch4-<label lowercased>`)
 EXPERIMENTS: dict[str, str] = {
@@ -175,6 +175,56 @@ def _test_case_section(runs: Mapping[str, Mapping[str, Mapping[str, list[dict]]]
     return lines + [""]
 
 
+#: thesis Fig. 4.3 / §4.3.2: MVDeepMDP reached 100 % after this many fine-tuning episodes
+THESIS_ADAPTATION = {"part2": 30, "part6": 40}
+
+
+def load_adaptation(results_root: str | Path, experiment: str) -> dict[str, dict]:
+    """``{seed folder: adaptation/summary.json}`` of one experiment (scripts/adapt.py)."""
+    root = Path(results_root) / experiment
+    return {p.parent.parent.name: json.loads(p.read_text()) for p in sorted(root.glob("seed*/adaptation/summary.json"))}
+
+
+def _adaptation_section(adaptation: Mapping[str, Mapping[str, dict]], out_dir: Path) -> list[str]:
+    """Fig. 4.3: per method, seed and part the episodes to 100 % and TC1 after fine-tuning, and the curves."""
+    import matplotlib.pyplot as plt
+
+    from peginsert.pipelines.adaptation import rolling_success
+
+    lines = ["## Test-time adaptation (Fig. 4.3)", "",
+             "Fine-tuned for 100 episodes with the training hyperparameters on every Table 4.2 part under 90 % "
+             "zero-shot; episodes to 100 %: first episode ending 10 consecutive successes. Thesis (MVDeepMDP): "
+             + ", ".join(f"{p}: {n} episodes" for p, n in THESIS_ADAPTATION.items()) + ".", ""]
+    rows = [(m, run, r, summary["zero_shot_tc1"].get(r["part"])) for m, by_run in adaptation.items()
+            for run, summary in by_run.items() for r in summary["parts"]]
+    if not adaptation:
+        return lines + ["No run has been adapted yet.", ""]
+    lines += ["| Method | seed | part | zero-shot TC1 [%] | episodes to 100 % | TC1 after [%] |", "|---|---|---|---|---|---|"]
+    for m, run, r, zero in rows:
+        after = "-" if r["final_success_tc1"] is None else f"{100 * r['final_success_tc1']:.0f}"
+        lines.append(f"| {m} | {run} | {r['part']} | {'-' if zero is None else f'{100 * zero:.0f}'} | "
+                     f"{r['episodes_to_first_100'] or 'not reached'} | {after} |")
+    untouched = [f"{m} {run}" for m, by_run in adaptation.items() for run, s in by_run.items() if not s["parts"]]
+    if untouched:
+        lines.append(f"\nNothing to adapt (every part >= 90 % zero-shot): {', '.join(untouched)}.")
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    colours = {m: f"C{i}" for i, m in enumerate(EXPERIMENTS)}
+    for m, _run, r, _ in rows:
+        curve = rolling_success(r["successes"])
+        ax.plot(range(1, len(curve) + 1), [100 * v for v in curve], color=colours.get(m, "k"), lw=1, alpha=0.7,
+                label=m)
+    handles, labels = ax.get_legend_handles_labels()
+    unique = dict(zip(labels, handles, strict=True))
+    if unique:
+        ax.legend(unique.values(), unique.keys(), fontsize=8)
+    ax.set_xlabel("Fine-tuning episode")
+    ax.set_ylabel("Success, last 10 episodes [%]")
+    ax.set_ylim(-2, 102)
+    ax.grid(alpha=0.3)
+    save_figure(fig, out_dir / "adaptation.png")
+    return lines + ["", "![adaptation](adaptation.png)", ""]
+
+
 def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2000, seed: int = 0,
                  experiments: Mapping[str, str] | None = None) -> dict[str, Any]:
     """Build ``out_dir/report.md`` (+ summary.json, plots) from whatever `results_root` holds; returns the summary."""
@@ -230,6 +280,9 @@ def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2
         lines.append("")
     else:
         lines += ["No run has both transfer scenarios yet.", ""]
+    adaptation = {m: a for m, e in experiments.items() if (a := load_adaptation(results_root, e))}
+    summary["adaptation"] = adaptation
+    lines += _adaptation_section(adaptation, out_dir)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out_dir / "report.md").write_text("\n".join(lines))
     return summary

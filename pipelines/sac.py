@@ -127,13 +127,19 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
         return run_and_report(cfg, run_dir, loop, EvalPolicy(modules.policy, eval_transform(cfg)), env_kwargs)
 
 
-def load_policy(cfg: DictConfig, checkpoint: str | Path) -> EvalPolicy:
-    """The deterministic evaluation policy of a trained SAC run (`cfg` as saved with it)."""
+def load_agent(cfg: DictConfig, checkpoint: str | Path):
+    """(SAC modules, updater) of a trained run (`cfg` as saved with it), weights restored (no RNG restore)."""
     probe = make_env_factory(cfg)[0]()
     modules = instantiate(cfg.model)(probe.observation_spec, probe.action_spec)
     probe.close()
     updater = instantiate(cfg.loss)(modules)
     load_checkpoint(checkpoint, modules=checkpointed_modules(modules, updater), optimizers={}, restore_rng=False)
+    return modules, updater
+
+
+def load_policy(cfg: DictConfig, checkpoint: str | Path) -> EvalPolicy:
+    """The deterministic evaluation policy of a trained SAC run (`cfg` as saved with it)."""
+    modules, _ = load_agent(cfg, checkpoint)
     policy = EvalPolicy(modules.policy, eval_transform(cfg))
     policy.eval()
     return policy

@@ -3,6 +3,7 @@
     python scripts/adapt.py RUN_DIR --below 0.9                # every Table 4.2 part under 90 % zero-shot (TC1)
     python scripts/adapt.py RUN_DIR --parts part2 part6 --episodes 100 --trials 100
 
+A PAD run is also adapted PAD's own way (no reward, encoder only; --pad-steps) on each part, reported beside.
 RUN_DIR holds `checkpoints/last.pt` and `.hydra/config.yaml` (and, for --below, `transfer/transferability/eval.csv`
 from scripts/transfer_eval.py). Each part is fine-tuned into `<out>/<part>/` (a resumable run directory; a
 finished one is not repeated); `<out>/summary.json`, `adaptation.md` and `adaptation.png` summarise them
@@ -12,13 +13,20 @@ finished one is not repeated); `<out>/summary.json`, `adaptation.md` and `adapta
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control is imported by the env
 
-from peginsert.pipelines.adaptation import finetune, parts_below, write_adaptation_report  # noqa: E402
+from peginsert.pipelines.adaptation import (  # noqa: E402
+    finetune,
+    is_pad_run,
+    pad_adapt,
+    parts_below,
+    write_adaptation_report,
+)
 from peginsert.pipelines.evaluation import load_rows  # noqa: E402
 from peginsert.pipelines.transfer import load_run_config  # noqa: E402
 
@@ -36,6 +44,9 @@ def main(argv=None) -> int:
     which.add_argument("--below", type=float, help="fine-tune on every transferability part under this TC1 success")
     p.add_argument("--episodes", type=int, default=100, help="fine-tuning episodes per part (thesis: 100)")
     p.add_argument("--trials", type=int, default=20, help="TC1 trials after fine-tuning (default 20)")
+    p.add_argument("--pad-steps", type=int, default=1000,
+                   help="PAD runs: env steps of PAD's reward-free encoder adaptation per part, beside the "
+                        "fine-tuning (default 1000; 0: none)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default RUN/adaptation)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
@@ -50,8 +61,15 @@ def main(argv=None) -> int:
         results = []
         for part in parts:
             print(f"adapt: fine-tuning {args.run} on {part} ({args.episodes} episodes) -> {out / part}", flush=True)
-            results.append(finetune(args.run, part, out / part, episodes=args.episodes, trials=args.trials,
-                                    progress=not args.no_progress))
+            result = finetune(args.run, part, out / part, episodes=args.episodes, trials=args.trials,
+                              progress=not args.no_progress)
+            if is_pad_run(cfg) and args.pad_steps > 0:
+                done = out / part / "pad" / "summary.json"
+                print(f"adapt: PAD's reward-free adaptation on {part} ({args.pad_steps} steps)", flush=True)
+                result["pad"] = json.loads(done.read_text()) if done.exists() else pad_adapt(
+                    args.run, part, out / part / "pad", steps=args.pad_steps, trials=args.trials,
+                    progress=not args.no_progress)
+            results.append(result)
     except (FileNotFoundError, KeyError, ValueError) as err:
         print(f"adapt: {err}", file=sys.stderr)
         return 2

@@ -101,7 +101,7 @@ def collect(run_dir: Path, dest: Path) -> None:
     transfer = run_dir / "transfer"
     adaptation = run_dir / ADAPTATION
     for file in [*transfer.glob("*/eval.csv"), *transfer.glob("transfer.md"), *adaptation.glob("*/episodes.csv"),
-                 *adaptation.glob("*/eval.csv"), *adaptation.glob("summary.json"), *adaptation.glob("adaptation.*")]:
+                 *adaptation.glob("*/eval.csv"), *adaptation.glob("*/pad/*.csv"), *adaptation.glob("*/pad/summary.json"), *adaptation.glob("summary.json"), *adaptation.glob("adaptation.*")]:
         target = dest / file.relative_to(run_dir)
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(file, target)

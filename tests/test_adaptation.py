@@ -14,6 +14,7 @@ from peginsert.pipelines.adaptation import (
     episodes_to_first_full,
     finetune,
     finetune_config,
+    pad_adapt,
     parts_below,
     rolling_success,
 )
@@ -94,3 +95,25 @@ def test_finetune_starts_from_the_trained_weights_and_stops_after_its_episodes(t
     assert [p["part"] for p in summary["parts"]] == ["part2"] and summary["parts"][0]["episodes"] == 1
     assert "| part2 | - | 1 |" in (tmp_path / "adaptation.md").read_text()
     assert (tmp_path / "adaptation.png").stat().st_size > 0
+
+
+def test_pad_adapts_its_encoder_without_reward_then_evaluates(trained, tmp_path):
+    with pytest.raises(ValueError, match="needs a PAD run"):
+        pad_adapt(trained[1], "part2", tmp_path / "nope", steps=1, trials=1)
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base=None):
+        cfg = compose(config_name="train", overrides=[*SMALL, "pipeline=pad_cpu", "env.image_size=16",
+                                                      "model.image_channels=[4,4,4,4]", "train.total_env_steps=150",
+                                                      "train.updates_per_batch=1", "buffer.batch_size=8"])
+    run = tmp_path / "pad_run"
+    train(cfg, run)
+    before = torch.load(run / "checkpoints" / "last.pt", weights_only=True)["modules"]["encoder"]
+    summary = pad_adapt(run, "part2", tmp_path / "pad", steps=5, trials=1)
+    assert summary["steps"] == 5 and summary["final_trials"] == 1
+    rows = load_rows(tmp_path / "pad" / "eval.csv")
+    assert [(r["part"], r["test_case"], r["method"]) for r in rows] == [("part2", 1, "pad_cpu_pad_adapted")]
+    assert len((tmp_path / "pad" / "losses.csv").read_text().splitlines()) == 1 + 5
+    assert json.loads((tmp_path / "pad" / "summary.json").read_text()) == summary
+    # the checkpoint on disk is untouched: adaptation changes the loaded copy only
+    after = torch.load(run / "checkpoints" / "last.pt", weights_only=True)["modules"]["encoder"]
+    assert all(torch.equal(before[k], after[k]) for k in before)
+

@@ -43,6 +43,12 @@ def report(tmp_path_factory):
         _write_run(root, EXPERIMENTS["MVDeepMDP"], "mvdeepmdp_cpu", seed, rate)
     for seed, rate in enumerate((0.1, 0.2)):
         _write_run(root, EXPERIMENTS["DrQ"], "drq_cpu", seed, rate)
+    adapted = {"method": "drq_cpu", "window": 10, "zero_shot_tc1": {"part2": 0.1},
+               "parts": [{"part": "part2", "episodes": 12, "env_steps": 600, "wall_time_s": 60.0,
+                          "episodes_to_first_100": 12, "final_success_tc1": 0.95, "final_trials": 20,
+                          "successes": [0.0, 0.0] + [1.0] * 10}]}
+    (root / EXPERIMENTS["DrQ"] / "seed0" / "adaptation").mkdir(parents=True)
+    (root / EXPERIMENTS["DrQ"] / "seed0" / "adaptation" / "summary.json").write_text(json.dumps(adapted))
     out = root / "chapter4"
     summary = write_report(root, out, reps=100)
     return root, out, summary
@@ -109,3 +115,11 @@ def test_script_reports_an_empty_results_folder_with_exit_1(tmp_path):
     main = runpy.run_path(str(ROOT / "scripts" / "ch4_report.py"), run_name="ch4_report_script")["main"]
     assert main(["--results", str(tmp_path), "--out", str(tmp_path / "out"), "--reps", "100"]) == 1
     assert "missing: run `make results-ch4-sac`" in (tmp_path / "out" / "report.md").read_text()
+
+
+def test_adaptation_section_lists_each_adapted_part(report):
+    _, out, summary = report
+    text = (out / "report.md").read_text()
+    assert "| DrQ | seed0 | part2 | 10 | 12 | 95 |" in text
+    assert list(summary["adaptation"]) == ["DrQ"] and (out / "adaptation.png").stat().st_size > 0
+
