@@ -96,7 +96,7 @@ def aggregate(scores: Mapping[str, np.ndarray], *, reps: int = 2000, seed: int =
 def probability_of_improvement(scores_x: np.ndarray, scores_y: np.ndarray) -> float:
     """rliable's ``metrics.probability_of_improvement`` (per condition the Mann-Whitney ``U / (n_x n_y)``, i.e.
     ``P(X > Y) + P(X = Y) / 2`` over run pairs, then the mean over conditions), vectorised: rliable calls scipy's
-    ``mannwhitneyu`` once per condition and bootstrap replicate, ~100x slower (tests/test_rliable_stats.py
+    ``mannwhitneyu`` once per condition and bootstrap replicate, ~250x slower (tests/test_rliable_stats.py
     checks equality)."""
     diff = scores_x[:, None, :] - scores_y[None, :, :]  # [n_x, n_y, conditions]
     return float(((diff > 0) + 0.5 * (diff == 0)).mean(axis=(0, 1)).mean())
