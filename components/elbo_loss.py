@@ -109,7 +109,7 @@ class MVDeepMDPLoss(LossModule):
             DreamerV2 KL balancing (module docstring). Closed-form KLs only, so not with the MoE
             feed-forward joint transition, whose KL is a Monte-Carlo estimate.
         detach_next_fusion_weights: hold the next-step posterior's gPoE weights constant in the joint KL
-            (module docstring); GPoE fusion only.
+            (module docstring); no effect with fusions without learned weights (PoE, MoE, naive).
     """
 
     @dataclass
@@ -172,14 +172,12 @@ class MVDeepMDPLoss(LossModule):
             if model.is_mixture and feedforward:
                 raise ValueError("kl_balance needs closed-form KLs; the MoE feed-forward joint transition "
                                  "(no_joint_gpoe with fusion=moe) uses a Monte-Carlo KL estimate")
-        if detach_next_fusion_weights:
-            if not isinstance(model.fusion, GPoE):
-                raise ValueError("detach_next_fusion_weights needs gPoE fusion (learned weights), got "
-                                 f"{type(model.fusion).__name__}")
-            if detach_next_posterior:
-                raise ValueError("detach_next_fusion_weights and detach_next_posterior=True: the stop-gradient "
-                                 "already holds the whole next-step posterior constant; choose one")
-        self.detach_next_fusion_weights = bool(detach_next_fusion_weights)
+        if detach_next_fusion_weights and detach_next_posterior:
+            raise ValueError("detach_next_fusion_weights and detach_next_posterior=True: the stop-gradient "
+                             "already holds the whole next-step posterior constant; choose one")
+        # only gPoE has learned fusion weights; for PoE, MoE and the naive mean there is nothing to hold, so one
+        # loss config serves a sweep over fusions
+        self.detach_next_fusion_weights = bool(detach_next_fusion_weights) and isinstance(model.fusion, GPoE)
         self.kl_balance = None if kl_balance is None else float(kl_balance)
         self.model = model
         self.beta = float(beta)

@@ -248,9 +248,12 @@ def test_detach_next_fusion_weights_cuts_only_the_weight_path(balance):
     assert sum((a - share * b).abs().sum() for a, b in zip(enc_fixed, enc_prior, strict=True)) > 1e-6
 
 
-def test_detach_next_fusion_weights_rejects_other_fusions_and_the_stop_gradient():
-    with pytest.raises(ValueError, match="needs gPoE fusion.*PoE"):
-        MVDeepMDPLoss(_model("poe"), detach_next_fusion_weights=True)
+def test_detach_next_fusion_weights_is_a_no_op_without_weights_and_rejects_the_stop_gradient():
+    model = _model("poe")
+    td = _represent(model, _batch())
+    plain, held = (MVDeepMDPLoss(model, detach_next_fusion_weights=f)(td) for f in (False, True))
+    assert MVDeepMDPLoss(model, detach_next_fusion_weights=True).detach_next_fusion_weights is False
+    torch.testing.assert_close(MVDeepMDPLoss.total(held), MVDeepMDPLoss.total(plain))
     with pytest.raises(ValueError, match="choose one"):
         MVDeepMDPLoss(_model("gpoe"), detach_next_fusion_weights=True, detach_next_posterior=True)
 

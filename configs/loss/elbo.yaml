@@ -22,4 +22,4 @@ critic_trains_representation: true
 max_grad_norm: null
 log_std_mapping: softclamp # as the SAC presets: the tanh mapping starts at sigma 0.007 (no exploration)
 kl_balance: null           # null: the KL as written (both arguments); alpha in [0, 1]: DreamerV2 KL balancing
-detach_next_fusion_weights: false  # true: the joint KL does not train the next-step gPoE weights (gPoE only)
+detach_next_fusion_weights: false  # true: the joint KL does not train the next-step gPoE weights (no effect without gPoE)
