@@ -7,7 +7,8 @@ seeds, min-max band; ``history.json``), optionally truncated at ``max_env_steps`
 at 20000 / 10000 env steps). Tables: success per test case on the training part (``<run>/eval.csv``)
 and per part of a transfer scenario. Bottom: zero-shot success per part of the transfer scenario (the
 ``<run>/transfer/<scenario>/eval.csv`` files written by scripts/transfer_eval.py; default the
-second test scenario, transferability), mean over seeds with min-max error bars.
+second test scenario, transferability), mean over seeds with min-max error bars. Committed results folders
+(``results/<experiment>/seed*/``: ``config.yaml``, ``history.csv``) read like run directories.
 
     python scripts/fusion_report.py multirun/train/2026-12-14_06-00-00 --group-by fusion --out outputs/fig4_5
 """
@@ -21,7 +22,7 @@ import numpy as np
 
 from peginsert.envs.catalogue import catalogue_order
 from peginsert.pipelines.evaluation import load_rows
-from peginsert.pipelines.report import first_reaching, load_run, plot_learning_curves
+from peginsert.pipelines.report import config_path, first_reaching, load_run, plot_learning_curves
 
 __all__ = ["GROUP_KEYS", "group_runs", "plot_transfer_success", "run_config", "run_label", "success_table",
            "write_fusion_report"]
@@ -32,11 +33,11 @@ GROUP_KEYS = ("fusion", "ablation", "state_processing", "pipeline")
 def run_config(run_dir: str | Path) -> dict:
     """The run's config as plain containers ({} when neither hydra's nor the checkpoint's is there)."""
     run_dir = Path(run_dir)
-    hydra_cfg = run_dir / ".hydra" / "config.yaml"
-    if hydra_cfg.exists():
+    cfg_path = config_path(run_dir)
+    if cfg_path is not None:
         import yaml
 
-        return yaml.safe_load(hydra_cfg.read_text()) or {}
+        return yaml.safe_load(cfg_path.read_text()) or {}
     ckpt = run_dir / "checkpoints" / "last.pt"
     if ckpt.exists():
         import torch

@@ -1,13 +1,15 @@
 """Run and sweep reports: learning curves (thesis Fig. 3.10 style) and test-case tables vs baselines.
 
 A run directory holds `history.json` (logged rows: env_steps, wall_time_s, train/success_rate, ...),
-`eval.csv` and `summary.json`; a sweep is a set of run directories grouped by a label (the pipeline
+`eval.csv` and `summary.json`; a committed results folder (`results/<experiment>/<run>/`, what
+scripts/run_experiment.py keeps) holds `history.csv` and `config.yaml` instead, and reads the same; a sweep is a set of run directories grouped by a label (the pipeline
 name by default). The learning curve of a group is the mean over seeds with a min-max band, on a
 common env-step grid (each run's curve interpolated).
 """
 
 from __future__ import annotations
 
+import csv
 import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -27,13 +29,33 @@ def first_reaching(history: Sequence[Mapping], threshold: float = 0.9) -> dict |
     return None
 
 
+def load_history(run_dir: str | Path) -> list[dict]:
+    """The logged rows of a run directory (`history.json`) or of a results folder (`history.csv`)."""
+    run_dir = Path(run_dir)
+    if (run_dir / "history.json").exists():
+        return json.loads((run_dir / "history.json").read_text())
+    if not (run_dir / "history.csv").exists():
+        return []
+    with (run_dir / "history.csv").open(newline="") as f:
+        return [{k: (int(float(v)) if k == "env_steps" else float(v)) for k, v in row.items() if v not in ("", None)}
+                for row in csv.DictReader(f)]
+
+
+def config_path(run_dir: str | Path) -> Path | None:
+    """The resolved config of a run directory (`.hydra/config.yaml`) or of a results folder (`config.yaml`)."""
+    for path in (Path(run_dir) / ".hydra" / "config.yaml", Path(run_dir) / "config.yaml"):
+        if path.exists():
+            return path
+    return None
+
+
 def load_run(run_dir: str | Path) -> dict:
     run_dir = Path(run_dir)
-    history = json.loads((run_dir / "history.json").read_text()) if (run_dir / "history.json").exists() else []
+    history = load_history(run_dir)
     summary = json.loads((run_dir / "summary.json").read_text()) if (run_dir / "summary.json").exists() else {}
-    cfg_path = run_dir / ".hydra" / "config.yaml"
+    cfg_path = config_path(run_dir)
     name = None
-    if cfg_path.exists():
+    if cfg_path is not None:
         import yaml
 
         name = (yaml.safe_load(cfg_path.read_text()).get("pipeline") or {}).get("name")

@@ -17,12 +17,13 @@ from peginsert.pipelines.report import write_sweep_report
 
 
 def run_dirs(paths: list[str]) -> list[Path]:
+    """Run directories (history.json) or committed results folders (history.csv), or folders of them."""
+    def is_run(d: Path) -> bool:
+        return (d / "history.json").exists() or (d / "history.csv").exists()
+
     found = []
     for p in map(Path, paths):
-        if (p / "history.json").exists():
-            found.append(p)
-        else:
-            found.extend(sorted(d.parent for d in p.glob("*/history.json")))
+        found.extend([p] if is_run(p) else sorted(d for d in p.iterdir() if d.is_dir() and is_run(d)))
     return found
 
 

@@ -215,9 +215,16 @@ def test_fusion_report_tables_mean_and_range_over_seeds(tmp_path):
     runs = []
     for name, fusion, rates in (("a", "poe", (0.6, 0.2)), ("b", "poe", (1.0, 0.4)), ("c", "moe", (0.0, 0.0))):
         run = tmp_path / name
-        (run / ".hydra").mkdir(parents=True)
-        (run / ".hydra" / "config.yaml").write_text(f"fusion:\n  name: {fusion}\npipeline:\n  name: x\n")
-        (run / "history.json").write_text(json.dumps([{"env_steps": 100, "wall_time_s": 5.0, "train/success_rate": rates[0]}]))
+        config = f"fusion:\n  name: {fusion}\npipeline:\n  name: x\n"
+        if name == "b":  # a committed results folder (scripts/run_experiment.py): config.yaml, history.csv
+            run.mkdir()
+            (run / "config.yaml").write_text(config)
+            (run / "history.csv").write_text(f"env_steps,train/success_rate,wall_time_s\n100,{rates[0]},5.0\n")
+        else:  # a run directory
+            (run / ".hydra").mkdir(parents=True)
+            (run / ".hydra" / "config.yaml").write_text(config)
+            (run / "history.json").write_text(json.dumps([{"env_steps": 100, "wall_time_s": 5.0,
+                                                           "train/success_rate": rates[0]}]))
         write_csv([row("part1", 1, rates[0]), row("part1", 2, rates[1])], run / "eval.csv")
         (run / "transfer" / "transferability").mkdir(parents=True)
         write_csv([row("part10", 1, rates[0]), row("part2", 1, rates[1])],
