@@ -155,7 +155,37 @@ results-ch4-sac: setup
 	$(call ch4_experiment,sac_cpu_realistic_ch4,pipeline=sac_cpu)
 $(filter-out results-ch4-sac,$(CH4_METHODS:%=results-ch4-%)): results-ch4-%: setup
 	$(call ch4_experiment,$*_cpu_realistic,pipeline=$*_cpu)
-results-ch4-train: $(CH4_METHODS:%=results-ch4-%)
+# MVDeepMDP in chapter 4: gPoE with the two changes that make it learn in this cell (issue 9: the ELBO as written
+# does not): KL balancing 0.95 and the next-step gPoE weights held constant in the joint KL.
+MVDEEPMDP_CH4 ?= pipeline=mvdeepmdp_cpu loss.kl_balance=0.95 loss.detach_next_fusion_weights=true
+results-ch4-mvdeepmdp: setup
+	$(call ch4_experiment,mvdeepmdp_cpu_realistic,$(MVDEEPMDP_CH4) fusion=gpoe)
+# Figs. 4.5 / 4.7 / 4.8: MVDeepMDP variants (the gPoE / none / independent member is results-ch4-mvdeepmdp),
+# each evaluated zero-shot on Table 4.2 (transferability); 3 seeds for the fusions, CH4_VARIANT_SEEDS (2) else.
+CH4_VARIANT_SEEDS ?= 0 1
+ch4_variant = $(EXPERIMENT) $(1) --seeds $(2) --jobs $(CH4_JOBS) --scenarios transferability \
+	--scenario-trials $(CH4_SCENARIO_TRIALS) -- $(MVDEEPMDP_CH4) $(3) uncertainty=realistic
+.PHONY: results-ch4-mvdeepmdp results-ch4-fusion results-ch4-ablation results-ch4-state-processing results-ch4-figures
+results-ch4-fusion: setup
+	for f in poe moe naive; do $(call ch4_variant,mvdeepmdp_$${f}_realistic,$(CH4_SEEDS),fusion=$$f) || exit 1; done
+results-ch4-ablation: setup
+	for a in no_reward no_views no_joint_gpoe; do \
+		$(call ch4_variant,mvdeepmdp_$${a}_realistic,$(CH4_VARIANT_SEEDS),ablation=$$a) || exit 1; done
+results-ch4-state-processing: setup
+	for p in concat symlog; do \
+		$(call ch4_variant,mvdeepmdp_$${p}_realistic,$(CH4_VARIANT_SEEDS),state_processing=$$p) || exit 1; done
+# The three figures from the committed results (curves: rolling training success; bars: Table 4.2 zero-shot).
+results-ch4-figures: setup
+	$(PY) scripts/fusion_report.py results/mvdeepmdp_cpu_realistic results/mvdeepmdp_poe_realistic \
+		results/mvdeepmdp_moe_realistic results/mvdeepmdp_naive_realistic --group-by fusion \
+		--max-env-steps 20000 --out results/chapter4/fig4_5
+	$(PY) scripts/fusion_report.py results/mvdeepmdp_cpu_realistic results/mvdeepmdp_no_reward_realistic \
+		results/mvdeepmdp_no_views_realistic results/mvdeepmdp_no_joint_gpoe_realistic --group-by ablation \
+		--max-env-steps 20000 --out results/chapter4/fig4_7
+	$(PY) scripts/fusion_report.py results/mvdeepmdp_cpu_realistic results/mvdeepmdp_concat_realistic \
+		results/mvdeepmdp_symlog_realistic --group-by state_processing --max-env-steps 20000 \
+		--out results/chapter4/fig4_8
+results-ch4-train: $(CH4_METHODS:%=results-ch4-%) results-ch4-mvdeepmdp
 # Tables 4.1-4.3, rliable intervals and the ranking verdicts from whatever results/ holds.
 results-chapter4: setup
 	$(PY) scripts/ch4_report.py --out results/chapter4
