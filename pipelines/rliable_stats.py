@@ -29,7 +29,7 @@ from rliable import library as rly
 from rliable import metrics
 
 __all__ = ["AGGREGATES", "aggregate", "improvement", "performance_profiles", "probability_of_improvement",
-           "score_matrices"]
+           "score_matrices", "add_bootstrap_arguments", "check_bootstrap_arguments"]
 
 #: name -> aggregate function of an ``[runs, conditions]`` matrix
 AGGREGATES = {"iqm": metrics.aggregate_iqm, "mean": metrics.aggregate_mean}
@@ -121,3 +121,16 @@ def performance_profiles(scores: Mapping[str, np.ndarray], taus: np.ndarray, *, 
     """``(profiles {method: [len(taus)]}, cis {method: [2, len(taus)]})``: fraction of scores > tau."""
     with _global_numpy_seed(seed):
         return rly.create_performance_profile(dict(scores), np.asarray(taus), reps=int(reps))
+
+
+def add_bootstrap_arguments(parser, results_default: str) -> None:
+    """The `--results`, `--reps` and `--seed` options shared by the scripts that aggregate with rliable."""
+    parser.add_argument("--results", default=results_default, help="results root (default: the repo's results/)")
+    parser.add_argument("--reps", type=int, default=2000, help="bootstrap replications (default 2000)")
+    parser.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
+
+
+def check_bootstrap_arguments(parser, args) -> None:
+    if args.reps < 100:
+        parser.error(f"--reps must be >= 100 for a 95 % interval, got {args.reps}")
+

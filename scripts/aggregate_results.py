@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from peginsert.pipelines.aggregate_report import write_report
+from peginsert.pipelines.rliable_stats import add_bootstrap_arguments, check_bootstrap_arguments  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -22,12 +23,9 @@ def main(argv=None) -> int:
     p.add_argument("--experiments", nargs="+", required=True, help="folders under --results to pool")
     p.add_argument("--reference", required=True, help="method whose probability of improvement is reported")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--results", default=str(ROOT / "results"), help="results root (default: the repo's results/)")
-    p.add_argument("--reps", type=int, default=2000, help="bootstrap replications (default 2000)")
-    p.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
+    add_bootstrap_arguments(p, str(ROOT / "results"))
     args = p.parse_args(argv)
-    if args.reps < 100:
-        p.error(f"--reps must be >= 100 for a 95 % interval, got {args.reps}")
+    check_bootstrap_arguments(p, args)
     try:
         summary = write_report(args.results, args.experiments, args.out, reference=args.reference,
                                reps=args.reps, seed=args.seed)
