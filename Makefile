@@ -139,7 +139,8 @@ results-chapter3: setup
 # --- Chapter 4 (issue 10): each method trained on part1/pcb1 in `realistic`, then evaluated, in the same job,
 # on the 7 test cases and zero-shot on Tables 4.1-4.3 (robustness, transferability, cross-domain; TC1,
 # CH4_SCENARIO_TRIALS trials per part/board: 20, not the thesis' 100, so one run's scenarios take ~20 min), then
-# fine-tuned for 100 episodes on every Table 4.2 part under 90 % zero-shot (Fig. 4.3, scripts/adapt.py).
+# fine-tuned for 100 episodes on every Table 4.2 part under 90 % zero-shot (Fig. 4.3, scripts/adapt.py), and
+# its latents on parts 1-7 kept for Fig. 4.6 (scripts/dump_latents.py, 2 episodes per part).
 # The representation learners train at the chapter-4 disturbance of their presets (l_xy 5 mm / l_psi 15 deg,
 # §4.2.1); SAC is the chapter-3 sac_cpu run, as the thesis reuses its chapter-3 checkpoint (§4.3). Rerunning a
 # target skips every seed already under results/ and resumes the others (CH4_SEEDS picks seeds).
@@ -148,7 +149,7 @@ CH4_JOBS ?= 1
 CH4_SCENARIO_TRIALS ?= 20
 CH4_METHODS := sac drq svea pad deepmdp dbc
 ch4_experiment = $(EXPERIMENT) $(1) --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) \
-	--scenarios robustness transferability cross_domain adaptation --scenario-trials $(CH4_SCENARIO_TRIALS) \
+	--scenarios robustness transferability cross_domain adaptation latents --scenario-trials $(CH4_SCENARIO_TRIALS) \
 	-- $(2) uncertainty=realistic
 .PHONY: results-ch4-train results-chapter4 $(CH4_METHODS:%=results-ch4-%)
 results-ch4-sac: setup
@@ -163,18 +164,21 @@ results-ch4-mvdeepmdp: setup
 # Figs. 4.5 / 4.7 / 4.8: MVDeepMDP variants (the gPoE / none / independent member is results-ch4-mvdeepmdp),
 # each evaluated zero-shot on Table 4.2 (transferability); 3 seeds for the fusions, CH4_VARIANT_SEEDS (2) else.
 CH4_VARIANT_SEEDS ?= 0 1
-ch4_variant = $(EXPERIMENT) $(1) --seeds $(2) --jobs $(CH4_JOBS) --scenarios transferability \
+ch4_variant = $(EXPERIMENT) $(1) --seeds $(2) --jobs $(CH4_JOBS) --scenarios transferability $(4) \
 	--scenario-trials $(CH4_SCENARIO_TRIALS) -- $(MVDEEPMDP_CH4) $(3) uncertainty=realistic
 .PHONY: results-ch4-mvdeepmdp results-ch4-fusion results-ch4-ablation results-ch4-state-processing results-ch4-figures
 results-ch4-fusion: setup
-	for f in poe moe naive; do $(call ch4_variant,mvdeepmdp_$${f}_realistic,$(CH4_SEEDS),fusion=$$f) || exit 1; done
+	for f in poe moe naive; do $(call ch4_variant,mvdeepmdp_$${f}_realistic,$(CH4_SEEDS),fusion=$$f,latents) || exit 1; done
 results-ch4-ablation: setup
 	for a in no_reward no_views no_joint_gpoe; do \
 		$(call ch4_variant,mvdeepmdp_$${a}_realistic,$(CH4_VARIANT_SEEDS),ablation=$$a) || exit 1; done
 results-ch4-state-processing: setup
 	for p in concat symlog; do \
 		$(call ch4_variant,mvdeepmdp_$${p}_realistic,$(CH4_VARIANT_SEEDS),state_processing=$$p) || exit 1; done
-# The three figures from the committed results (curves: rolling training success; bars: Table 4.2 zero-shot).
+# The figures from the committed results (Figs. 4.5/4.7/4.8 curves: rolling training success; bars: Table 4.2
+# zero-shot; Fig. 4.6: t-SNE + part silhouette of the fusions' and DeepMDP's latents, one panel per seed).
+FIG4_6_LATENTS = $(wildcard $(foreach r,mvdeepmdp_cpu_realistic mvdeepmdp_poe_realistic mvdeepmdp_moe_realistic \
+	mvdeepmdp_naive_realistic deepmdp_cpu_realistic,results/$(r)/seed*/latents/latents_*.npz))
 results-ch4-figures: setup
 	$(PY) scripts/fusion_report.py results/mvdeepmdp_cpu_realistic results/mvdeepmdp_poe_realistic \
 		results/mvdeepmdp_moe_realistic results/mvdeepmdp_naive_realistic --group-by fusion \
@@ -185,6 +189,7 @@ results-ch4-figures: setup
 	$(PY) scripts/fusion_report.py results/mvdeepmdp_cpu_realistic results/mvdeepmdp_concat_realistic \
 		results/mvdeepmdp_symlog_realistic --group-by state_processing --max-env-steps 20000 \
 		--out results/chapter4/fig4_8
+	if [ -n "$(FIG4_6_LATENTS)" ]; then $(PY) scripts/dump_latents.py $(FIG4_6_LATENTS) --out results/chapter4/fig4_6; fi
 results-ch4-train: $(CH4_METHODS:%=results-ch4-%) results-ch4-mvdeepmdp
 # Tables 4.1-4.3, rliable intervals and the ranking verdicts from whatever results/ holds.
 results-chapter4: setup

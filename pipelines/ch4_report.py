@@ -29,7 +29,7 @@ from peginsert.pipelines.evaluation import load_rows
 from peginsert.pipelines.rliable_stats import aggregate, improvement, score_matrices
 from peginsert.pipelines.transfer import SCENARIOS, THESIS_TABLES
 
-__all__ = ["EXPERIMENTS", "TIERS", "load_adaptation", "load_method_runs", "ranking_verdicts", "scenario_table", "write_report"]
+__all__ = ["EXPERIMENTS", "TIERS", "load_adaptation", "load_method_runs", "load_separation", "ranking_verdicts", "scenario_table", "write_report"]
 
 #: thesis label -> results folder of its chapter-4 experiment (made by `make results-ch4-<label lowercased>`)
 EXPERIMENTS: dict[str, str] = {
@@ -225,6 +225,37 @@ def _adaptation_section(adaptation: Mapping[str, Mapping[str, dict]], out_dir: P
     return lines + ["", "![adaptation](adaptation.png)", ""]
 
 
+def load_separation(results_root: str | Path, experiment: str) -> dict[str, float]:
+    """``{seed folder: part silhouette of its latents}`` (``latents/separation.csv``, scripts/dump_latents.py)."""
+    import csv
+
+    out = {}
+    for path in sorted((Path(results_root) / experiment).glob("seed*/latents/separation.csv")):
+        with path.open(newline="") as f:
+            out[path.parent.parent.name] = float(next(csv.DictReader(f))["silhouette"])
+    return out
+
+
+def _latents_section(separation: Mapping[str, Mapping[str, float]], figure: Path | None) -> list[str]:
+    """Fig. 4.6 as a number: part silhouette of each method's latents, and the thesis' reading checked on it."""
+    lines = ["## Latents per part (Fig. 4.6)", "",
+             "Silhouette of the part labels on each run's latents (parts 1-7, TC1, 2 episodes each; "
+             "pipelines/latents.py): high = one cluster per part. The thesis reads gPoE's single unseparated "
+             "cloud as shared, task-relevant features, i.e. expects MVDeepMDP's score to be the lowest.", ""]
+    if not separation:
+        return lines + ["No run has its latents yet (`latents` scenario of `make results-ch4-<method>`).", ""]
+    lines += ["| Method | seeds | silhouette mean [min-max] |", "|---|---|---|"]
+    means = {m: float(np.mean(list(v.values()))) for m, v in separation.items()}
+    lines += [f"| {m} | {len(v)} | {_spread(list(v.values()), 1.0, '.2f')} |" for m, v in separation.items()]
+    if REFERENCE in means and len(means) > 1:
+        lowest = min(means, key=means.get)
+        lines += ["", f"Lowest mean silhouette: {lowest} ({means[lowest]:.2f}); the thesis' reading "
+                  + ("holds." if lowest == REFERENCE else f"does not hold (MVDeepMDP {means[REFERENCE]:.2f}).")]
+    if figure is not None and figure.exists():
+        lines += ["", f"![t-SNE]({figure.parent.name}/{figure.name})"]
+    return lines + [""]
+
+
 def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2000, seed: int = 0,
                  experiments: Mapping[str, str] | None = None) -> dict[str, Any]:
     """Build ``out_dir/report.md`` (+ summary.json, plots) from whatever `results_root` holds; returns the summary."""
@@ -283,6 +314,9 @@ def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2
     adaptation = {m: a for m, e in experiments.items() if (a := load_adaptation(results_root, e))}
     summary["adaptation"] = adaptation
     lines += _adaptation_section(adaptation, out_dir)
+    separation = {m: v for m, e in experiments.items() if (v := load_separation(results_root, e))}
+    summary["latent_separation"] = separation
+    lines += _latents_section(separation, out_dir / "fig4_6" / "tsne.png")
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out_dir / "report.md").write_text("\n".join(lines))
     return summary

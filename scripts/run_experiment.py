@@ -19,6 +19,8 @@ With `--scenarios`, a training run goes on, in the same job slot, to `scripts/tr
 checkpoint (`<run>/transfer/<scenario>/eval.csv` and `transfer.md`, kept under `results/<name>/<run>/transfer/`),
 so no result needs the checkpoint to outlive the machine. A run counts as committed only with every requested
 scenario's file; a run trained but not yet evaluated on them resumes with the evaluation alone.
+Two pseudo-scenarios follow the tables: `adaptation` (scripts/adapt.py, fine-tuning on the transferability
+parts the run fails; kept under `adaptation/`) and `latents` (scripts/dump_latents.py, Fig. 4.6; `latents/`).
 """
 
 from __future__ import annotations
@@ -31,7 +33,9 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 ROOT = Path(__file__).resolve().parents[1]
 KEPT_FILES = ("eval.csv", "eval.md", "eval.png", "summary.json", "report.md")
@@ -54,23 +58,44 @@ def run_commands(name: str, args: argparse.Namespace) -> list[tuple[str, list[st
 
 ADAPTATION = "adaptation"  # the pseudo-scenario of test-time adaptation (scripts/adapt.py), after transferability
 ADAPT_BELOW, ADAPT_EPISODES = 0.9, 100  # issue 10: fine-tune on every part under 90 % zero-shot, for 100 episodes
+LATENTS = "latents"  # the pseudo-scenario of Fig. 4.6: latents on parts 1-7 and their t-SNE (scripts/dump_latents.py)
+LATENT_EPISODES = 2  # per part: 7 x 2 episodes, ~1.4k latents, ~2 min of rollouts
+
+
+class PseudoScenario(NamedTuple):
+    """A run's step after training that is not a zero-shot table: its command and the file that marks it done."""
+
+    command: Callable[[Path, int], list[str]]  # (run dir, trials per cell) -> argv
+    marker: str  # relative to the run directory
+
+
+PSEUDO_SCENARIOS: dict[str, PseudoScenario] = {
+    ADAPTATION: PseudoScenario(
+        lambda run_dir, trials: [sys.executable, str(ROOT / "scripts" / "adapt.py"), str(run_dir), "--below",
+                                 str(ADAPT_BELOW), "--episodes", str(ADAPT_EPISODES), "--trials", str(trials),
+                                 "--no-progress"],
+        "adaptation/summary.json"),
+    LATENTS: PseudoScenario(
+        lambda run_dir, trials: [sys.executable, str(ROOT / "scripts" / "dump_latents.py"), str(run_dir),
+                                 "--episodes", str(LATENT_EPISODES), "--out", str(run_dir / LATENTS)],
+        "latents/separation.csv"),
+}
 
 
 def scenario_commands(run_dir: Path, scenarios: list[str], trials: int) -> list[list[str]]:
-    """The zero-shot scenario evaluation of one trained run (scripts/transfer_eval.py, on its checkpoint), then,
-    with `adaptation`, the fine-tuning on the transferability parts it fails (scripts/adapt.py)."""
-    zero_shot = [s for s in scenarios if s != ADAPTATION]
+    """The zero-shot scenario evaluation of one trained run (scripts/transfer_eval.py, on its checkpoint), then
+    its pseudo-scenarios: `adaptation` (fine-tuning on the transferability parts it fails, scripts/adapt.py) and
+    `latents` (scripts/dump_latents.py)."""
+    zero_shot = [s for s in scenarios if s not in PSEUDO_SCENARIOS]
     commands = [[sys.executable, str(ROOT / "scripts" / "transfer_eval.py"), str(run_dir), "--scenarios",
                  *zero_shot, "--trials", str(trials), "--no-progress"]] if zero_shot else []
-    if ADAPTATION in scenarios:
-        commands.append([sys.executable, str(ROOT / "scripts" / "adapt.py"), str(run_dir), "--below",
-                         str(ADAPT_BELOW), "--episodes", str(ADAPT_EPISODES), "--trials", str(trials), "--no-progress"])
+    commands += [PSEUDO_SCENARIOS[s].command(run_dir, trials) for s in scenarios if s in PSEUDO_SCENARIOS]
     return commands
 
 
 def scenario_done(folder: Path, scenario: str) -> bool:
-    if scenario == ADAPTATION:
-        return (folder / "adaptation" / "summary.json").exists()
+    if scenario in PSEUDO_SCENARIOS:
+        return (folder / PSEUDO_SCENARIOS[scenario].marker).exists()
     return (folder / "transfer" / scenario / "eval.csv").exists()
 
 
@@ -99,9 +124,10 @@ def collect(run_dir: Path, dest: Path) -> None:
         if (run_dir / file).exists():
             shutil.copy2(run_dir / file, dest / file)
     transfer = run_dir / "transfer"
-    adaptation = run_dir / ADAPTATION
+    adaptation, latents = run_dir / ADAPTATION, run_dir / LATENTS
     for file in [*transfer.glob("*/eval.csv"), *transfer.glob("transfer.md"), *adaptation.glob("*/episodes.csv"),
-                 *adaptation.glob("*/eval.csv"), *adaptation.glob("*/pad/*.csv"), *adaptation.glob("*/pad/summary.json"), *adaptation.glob("summary.json"), *adaptation.glob("adaptation.*")]:
+                 *adaptation.glob("*/eval.csv"), *adaptation.glob("*/pad/*.csv"), *adaptation.glob("*/pad/summary.json"),
+                 *adaptation.glob("summary.json"), *adaptation.glob("adaptation.*"), *latents.glob("*")]:
         target = dest / file.relative_to(run_dir)
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(file, target)
@@ -146,7 +172,8 @@ def main() -> None:
                         help="training runs: zero-shot scenarios (scripts/transfer_eval.py) each run evaluates "
                              "before it counts as done: robustness transferability cross_domain, and adaptation "
                              f"(scripts/adapt.py: {ADAPT_EPISODES} fine-tuning episodes on every transferability "
-                             f"part under {ADAPT_BELOW:.0%} zero-shot; needs transferability)")
+                             f"part under {ADAPT_BELOW:.0%} zero-shot; needs transferability), latents "
+                             f"(scripts/dump_latents.py: {LATENT_EPISODES} episodes per part, for Fig. 4.6)")
     parser.add_argument("--scenario-trials", type=int, default=100, help="trials per scenario cell (default 100)")
     argv = sys.argv[1:]
     split = argv.index("--") if "--" in argv else len(argv)
@@ -158,9 +185,9 @@ def main() -> None:
         parser.error("--scenarios evaluates trained runs' checkpoints; the scripted --methods have none")
     from peginsert.pipelines.transfer import SCENARIOS
 
-    unknown = sorted(set(args.scenarios) - set(SCENARIOS) - {ADAPTATION})
+    unknown = sorted(set(args.scenarios) - set(SCENARIOS) - set(PSEUDO_SCENARIOS))
     if unknown:
-        parser.error(f"unknown scenario(s) {unknown}; choose from {sorted([*SCENARIOS, ADAPTATION])}")
+        parser.error(f"unknown scenario(s) {unknown}; choose from {sorted([*SCENARIOS, *PSEUDO_SCENARIOS])}")
     if ADAPTATION in args.scenarios and "transferability" not in args.scenarios:
         parser.error("the adaptation scenario fine-tunes on the parts the run fails in transferability: "
                      "add transferability to --scenarios")
@@ -182,11 +209,10 @@ def main() -> None:
             continue
         steps = [] if finished(run_dir, evaluation_only) else [cmd]
         if scenarios:
-            # zero-shot: all of them again if one is missing (transfer.md holds every table); adaptation if missing
-            zero_shot = [s for s in scenarios if s != ADAPTATION]
+            # zero-shot: all of them again if one is missing (transfer.md holds every table); each missing pseudo-scenario
+            zero_shot = [s for s in scenarios if s not in PSEUDO_SCENARIOS]
             todo = zero_shot if not scenarios_done(run_dir, zero_shot) else []
-            if ADAPTATION in scenarios and not scenario_done(run_dir, ADAPTATION):
-                todo.append(ADAPTATION)
+            todo += [s for s in scenarios if s in PSEUDO_SCENARIOS and not scenario_done(run_dir, s)]
             steps += scenario_commands(run_dir, todo, args.scenario_trials)
         pending.append((label, run_dir, steps))
     active, failed = [], []

@@ -49,6 +49,11 @@ def report(tmp_path_factory):
                           "successes": [0.0, 0.0] + [1.0] * 10}]}
     (root / EXPERIMENTS["DrQ"] / "seed0" / "adaptation").mkdir(parents=True)
     (root / EXPERIMENTS["DrQ"] / "seed0" / "adaptation" / "summary.json").write_text(json.dumps(adapted))
+    for experiment, values in ((EXPERIMENTS["MVDeepMDP"], (0.05, 0.15)), (EXPERIMENTS["DrQ"], (0.4,))):
+        for seed, value in enumerate(values):
+            (root / experiment / f"seed{seed}" / "latents").mkdir(parents=True, exist_ok=True)
+            (root / experiment / f"seed{seed}" / "latents" / "separation.csv").write_text(
+                f"label,source,latents,dims,parts,silhouette\nx,run,140,50,7,{value}\n")
     out = root / "chapter4"
     summary = write_report(root, out, reps=100)
     return root, out, summary
@@ -123,3 +128,11 @@ def test_adaptation_section_lists_each_adapted_part(report):
     assert "| DrQ | seed0 | part2 | 10 | 12 | 95 |" in text
     assert list(summary["adaptation"]) == ["DrQ"] and (out / "adaptation.png").stat().st_size > 0
 
+
+
+def test_latents_section_checks_the_thesis_reading_on_the_silhouette(report):
+    _, out, summary = report
+    text = (out / "report.md").read_text()
+    assert summary["latent_separation"] == {"MVDeepMDP": {"seed0": 0.05, "seed1": 0.15}, "DrQ": {"seed0": 0.4}}
+    assert "| MVDeepMDP | 2 | 0.10 [0.05-0.15] |" in text and "| DrQ | 1 | 0.40 |" in text
+    assert "Lowest mean silhouette: MVDeepMDP (0.10); the thesis' reading holds." in text

@@ -140,13 +140,22 @@ def test_transfer_eval_and_reports(trained_run, tmp_path):
 
 
 def test_dump_latents_and_tsne(trained_run, tmp_path):
+    from sklearn.metrics import silhouette_score
+
     run_dir, _ = trained_run
     panels = _script("dump_latents").main([str(run_dir), "--parts", "part1", "part2", "--episodes", "1",
                                            "--max-steps", "8", "--perplexity", "5", "--out", str(tmp_path)])
     data = np.load(tmp_path / "latents_gpoe.npz")
-    assert data["z_joint"].shape[1] == 8 and len(data["part"]) == len(data["z_joint"]) >= 4
+    assert data["latent"].shape[1] == 8 and len(data["part"]) == len(data["latent"]) >= 4
     assert set(data["part"]) == {"part1", "part2"} and list(panels) == ["gpoe"]
     assert (tmp_path / "tsne.png").stat().st_size > 0
+    row = (tmp_path / "separation.csv").read_text().splitlines()[1].split(",")
+    expected = silhouette_score(data["latent"].astype(np.float64), data["part"])
+    assert row[0] == "gpoe" and float(row[-1]) == pytest.approx(expected, abs=1e-3)
+    # the saved file is an input too: the same panel without a rollout
+    again = _script("dump_latents").main([str(tmp_path / "latents_gpoe.npz"), "--labels", "MVDeepMDP",
+                                          "--perplexity", "5", "--out", str(tmp_path / "replot")])
+    np.testing.assert_allclose(again["MVDeepMDP"]["latent"], data["latent"].astype(np.float32))
 
 
 def test_markdown_without_rows_of_a_column():

@@ -42,6 +42,13 @@ def run_experiment(tmp_path, monkeypatch):
         "(run / 'adaptation' / 'part2').mkdir(parents=True, exist_ok=True)\n"
         "(run / 'adaptation' / 'part2' / 'episodes.csv').write_text('episode,env_steps,success\\n1,10,1.0\\n')\n"
         "(run / 'adaptation' / 'summary.json').write_text(f'{{\"below\": {below}}}')\n")
+    # A stand-in for scripts/dump_latents.py: writes what the real one leaves in --out.
+    (tmp_path / "scripts" / "dump_latents.py").write_text(
+        "import sys\nfrom pathlib import Path\n"
+        "run = Path(sys.argv[1]); out = Path(sys.argv[sys.argv.index('--out') + 1]); out.mkdir(parents=True)\n"
+        "assert (run / 'summary.json').exists(), 'latents before training finished'\n"
+        "(out / 'latents_gpoe.npz').write_bytes(b'npz')\n"
+        "(out / 'separation.csv').write_text(f'label,episodes\\ngpoe,{sys.argv[sys.argv.index(\"--episodes\") + 1]}\\n')\n")
     return module
 
 
@@ -152,3 +159,22 @@ def test_adaptation_without_transferability_is_refused(run_experiment, monkeypat
         run_experiment.main()
     assert "add transferability to --scenarios" in capsys.readouterr().err
 
+
+
+def test_latents_run_alone_when_only_they_are_missing_and_are_collected(run_experiment, tmp_path, monkeypatch,
+                                                                        capsys):
+    run_dir = tmp_path / "outputs" / "experiments" / "exp" / "seed0"
+    (run_dir / "transfer" / "transferability").mkdir(parents=True)
+    (run_dir / "transfer" / "transferability" / "eval.csv").write_text("scenario,trials\ntransferability,3\n")
+    (run_dir / "eval.csv").write_text("test_case,success_rate\n1,0.75\n")
+    (run_dir / "summary.json").write_text("{}")
+    monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0", "--scenarios", "transferability",
+                                      "latents"])
+    run_experiment.main()
+    out = capsys.readouterr().out
+    assert "dump_latents.py" in out and "train.py" not in out and "transfer_eval.py" not in out
+    latents = tmp_path / "results" / "exp" / "seed0" / "latents"
+    assert (latents / "separation.csv").read_text() == f"label,episodes\ngpoe,{run_experiment.LATENT_EPISODES}\n"
+    assert (latents / "latents_gpoe.npz").read_bytes() == b"npz"
+    run_experiment.main()  # complete now: skipped
+    assert "seed0 already in" in capsys.readouterr().out
