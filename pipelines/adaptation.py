@@ -54,9 +54,13 @@ def episodes_to_first_full(successes: Sequence[float], window: int = WINDOW) -> 
     return None
 
 
-def parts_below(run_dir: str | Path, threshold: float, scenarios: Sequence[str] = ("transferability",)) -> list[str]:
-    """Parts whose zero-shot success on test case 1 (`<run>/transfer/<scenario>/eval.csv`) is below `threshold`."""
-    parts = []
+def parts_below(run_dir: str | Path, threshold: float, scenarios: Sequence[str] = ("transferability",), *,
+                max_parts: int | None = None) -> list[str]:
+    """Parts whose zero-shot success on test case 1 (`<run>/transfer/<scenario>/eval.csv`) is below `threshold`,
+    in table order; with `max_parts`, only that many, the lowest success first (ties: table order)."""
+    if max_parts is not None and max_parts < 1:
+        raise ValueError(f"max_parts must be None or >= 1, got {max_parts}")
+    rates: dict[str, float] = {}
     for name in scenarios:
         if name not in SCENARIOS:
             raise ValueError(f"unknown scenario {name!r}; choose from {sorted(SCENARIOS)}")
@@ -64,18 +68,27 @@ def parts_below(run_dir: str | Path, threshold: float, scenarios: Sequence[str] 
         if not path.exists():
             raise FileNotFoundError(f"{path}: evaluate the run zero-shot first (scripts/transfer_eval.py "
                                     f"{run_dir} --scenarios {name})")
-        parts += [r["part"] for r in load_rows(path) if int(r["test_case"]) == 1 and r["success_rate"] < threshold]
-    return list(dict.fromkeys(parts))
+        for r in load_rows(path):
+            if int(r["test_case"]) == 1 and r["success_rate"] < threshold:
+                rates[r["part"]] = min(rates.get(r["part"], 1.0), r["success_rate"])
+    parts = list(rates)
+    if max_parts is not None:
+        kept = set(sorted(parts, key=lambda p: (rates[p], parts.index(p)))[:max_parts])
+        parts = [p for p in parts if p in kept]
+    return parts
 
 
-def finetune_config(cfg: DictConfig, part: str, checkpoint: str | Path, episodes: int, trials: int) -> DictConfig:
-    """The run's config for fine-tuning on `part` (module docstring), evaluated on test case 1."""
+def finetune_config(cfg: DictConfig, part: str, checkpoint: str | Path, episodes: int, trials: int,
+                    stop_at_full: bool = False) -> DictConfig:
+    """The run's config for fine-tuning on `part` (module docstring), evaluated on test case 1; with
+    `stop_at_full` it stops at the first 100 % (``WINDOW`` successes in a row) instead of after `episodes`."""
     if episodes < 1 or trials < 0:
         raise ValueError(f"need episodes >= 1 and trials >= 0, got {episodes}, {trials}")
     c = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
     c.env.part, c.env.board = part, None
     c.init_from, c.resume = str(checkpoint), "auto"
     c.train.max_episodes = int(episodes)
+    c.train.stop_after_successes = WINDOW if stop_at_full else None
     c.train.learning_starts = int(c.buffer.batch_size)
     c.collector.init_random_frames = 0
     c.eval.test_cases, c.eval.trials, c.eval.parts, c.eval.boards = [1], int(trials), None, None
@@ -85,10 +98,10 @@ def finetune_config(cfg: DictConfig, part: str, checkpoint: str | Path, episodes
 
 
 def finetune(run_dir: str | Path, part: str, out_dir: str | Path, *, episodes: int = 100, trials: int = 20,
-             progress: bool = False) -> dict[str, Any]:
+             stop_at_full: bool = False, progress: bool = False) -> dict[str, Any]:
     """Fine-tune `run_dir` on `part` into `out_dir` (a run directory; resumable) and summarise it."""
     cfg, checkpoint = load_run_config(run_dir)
-    c = finetune_config(cfg, part, checkpoint, episodes, trials)
+    c = finetune_config(cfg, part, checkpoint, episodes, trials, stop_at_full)
     c.progress = bool(progress)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -6,7 +6,7 @@
             sample -> updater.update(batch) -> priorities from the TD error
         push the new policy weights to the actors (RayCollector: to the actor that delivered the batch, by
             the collector itself when the learner asks for the next one)
-        log (tqdm + TorchRL loggers), checkpoint, stop at `total_env_steps` (or at `max_episodes` episodes)
+        log (tqdm + TorchRL loggers), checkpoint, stop at `total_env_steps` (or at `max_episodes` episodes, or after `stop_after_successes` successes in a row)
 
 The updater is anything with `update(batch) -> dict` that writes `td_error` into the batch and has
 `state_dict`/`load_state_dict` (optimizer states and update counter) and an `optimizers` mapping (name ->
@@ -95,7 +95,7 @@ class OffPolicyLoop:
                  run_dir: str | Path, total_env_steps: int, learning_starts: int = 400,
                  updates_per_batch: int = 1, log_every_env_steps: int = 1000,
                  checkpoint_every_env_steps: int = 5000, save_buffer: bool = False, success_window: int = 50,
-                 max_episodes: int | None = None,
+                 max_episodes: int | None = None, stop_after_successes: int | None = None,
                  config: Mapping | None = None, progress: bool = True,
                  on_log: Callable[[dict], None] | None = None, shutdown_timeout_s: float = 10.0,
                  failure_shutdown_timeout_s: float = 2.0):
@@ -103,7 +103,11 @@ class OffPolicyLoop:
             collector.shutdown()  # the loop owns the running actors: none may outlive a failed construction
             raise ValueError(f"need updates_per_batch >= 0, total_env_steps >= 1 and max_episodes None or >= 1, got "
                              f"{updates_per_batch}, {total_env_steps}, {max_episodes}")
+        if stop_after_successes is not None and int(stop_after_successes) < 1:
+            collector.shutdown()
+            raise ValueError(f"stop_after_successes must be None or >= 1, got {stop_after_successes}")
         self.max_episodes = None if max_episodes is None else int(max_episodes)
+        self.stop_after_successes = None if stop_after_successes is None else int(stop_after_successes)
         self.collector, self.buffer, self.updater = collector, buffer, updater
         self.modules = dict(modules)
         self.loggers = loggers
@@ -281,6 +285,13 @@ class OffPolicyLoop:
             self.counters["successes"] += int(success.sum())
             self.recent_success.extend(float(s) for s in success)
 
+    def _episode_budget_reached(self) -> bool:
+        """`max_episodes` finished, or the last `stop_after_successes` episodes all succeeded."""
+        if self.max_episodes is not None and self.counters["episodes"] >= self.max_episodes:
+            return True
+        n = self.stop_after_successes
+        return n is not None and len(self.episode_log) >= n and all(e["success"] for e in self.episode_log[-n:])
+
     def success_rate(self) -> float:
         return sum(self.recent_success) / len(self.recent_success) if self.recent_success else 0.0
 
@@ -357,8 +368,7 @@ class OffPolicyLoop:
                 self.counters["wall_time_s"] = time.time() - start
                 bar.update(data.numel())
                 steps = self.counters["env_steps"]
-                last_batch = steps >= self.total_env_steps or (self.max_episodes is not None
-                                                               and self.counters["episodes"] >= self.max_episodes)
+                last_batch = steps >= self.total_env_steps or self._episode_budget_reached()
                 if steps - last_log >= self.log_every or last_batch:
                     now = time.time()
                     row = {"env_steps": steps, "updates": self.counters["updates"],

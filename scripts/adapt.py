@@ -2,6 +2,7 @@
 
     python scripts/adapt.py RUN_DIR --below 0.9                # every Table 4.2 part under 90 % zero-shot (TC1)
     python scripts/adapt.py RUN_DIR --parts part2 part6 --episodes 100 --trials 100
+    python scripts/adapt.py RUN_DIR --below 0.9 --max-parts 2 --stop-at-full   # the chapter-4 sweep's budget
 
 A PAD run is also adapted PAD's own way (no reward, encoder only; --pad-steps) on each part, reported beside.
 RUN_DIR holds `checkpoints/last.pt` and `.hydra/config.yaml` (and, for --below, `transfer/transferability/eval.csv`
@@ -42,7 +43,12 @@ def main(argv=None) -> int:
     which = p.add_mutually_exclusive_group(required=True)
     which.add_argument("--parts", nargs="+", help="parts to fine-tune on")
     which.add_argument("--below", type=float, help="fine-tune on every transferability part under this TC1 success")
+    p.add_argument("--max-parts", type=int, default=None,
+                   help="with --below: only this many parts, the lowest zero-shot success first (default: all)")
     p.add_argument("--episodes", type=int, default=100, help="fine-tuning episodes per part (thesis: 100)")
+    p.add_argument("--stop-at-full", action="store_true",
+                   help="stop fine-tuning a part at its first 100 %% (10 successes in a row) instead of after "
+                        "--episodes: the same episodes-to-100 %%, a shorter curve, less compute")
     p.add_argument("--trials", type=int, default=20, help="TC1 trials after fine-tuning (default 20)")
     p.add_argument("--pad-steps", type=int, default=1000,
                    help="PAD runs: env steps of PAD's reward-free encoder adaptation per part, beside the "
@@ -54,15 +60,17 @@ def main(argv=None) -> int:
         p.error(f"need --episodes >= 1 and --trials >= 0, got {args.episodes}, {args.trials}")
     if args.below is not None and not 0.0 < args.below <= 1.0:
         p.error(f"--below is a success rate in (0, 1], got {args.below}")
+    if args.max_parts is not None and (args.below is None or args.max_parts < 1):
+        p.error(f"--max-parts goes with --below and is >= 1, got {args.max_parts}")
     out = args.out or args.run / "adaptation"
     try:
         cfg, _ = load_run_config(args.run)
-        parts = args.parts if args.parts is not None else parts_below(args.run, args.below)
+        parts = args.parts if args.parts is not None else parts_below(args.run, args.below, max_parts=args.max_parts)
         results = []
         for part in parts:
             print(f"adapt: fine-tuning {args.run} on {part} ({args.episodes} episodes) -> {out / part}", flush=True)
             result = finetune(args.run, part, out / part, episodes=args.episodes, trials=args.trials,
-                              progress=not args.no_progress)
+                              stop_at_full=args.stop_at_full, progress=not args.no_progress)
             if is_pad_run(cfg) and args.pad_steps > 0:
                 done = out / part / "pad" / "summary.json"
                 print(f"adapt: PAD's reward-free adaptation on {part} ({args.pad_steps} steps)", flush=True)

@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 ROOT = Path(__file__).resolve().parents[1]
+POLL_S = 5.0  # seconds between checks on the running jobs
 KEPT_FILES = ("eval.csv", "eval.md", "eval.png", "summary.json", "report.md")
 
 
@@ -57,7 +58,10 @@ def run_commands(name: str, args: argparse.Namespace) -> list[tuple[str, list[st
 
 
 ADAPTATION = "adaptation"  # the pseudo-scenario of test-time adaptation (scripts/adapt.py), after transferability
-ADAPT_BELOW, ADAPT_EPISODES = 0.9, 100  # issue 10: fine-tune on every part under 90 % zero-shot, for 100 episodes
+ADAPT_BELOW, ADAPT_EPISODES = 0.9, 100  # issue 10: fine-tune on the parts under 90 % zero-shot, for 100 episodes
+# The budget: a weak method fails all 6 parts, and 6 x 100 episodes of up to 100 steps is 3x its training. So the
+# 2 worst parts (the thesis adapted on 2, parts 2 and 6), each stopped at its first 100 % (what Fig. 4.3 reports).
+ADAPT_MAX_PARTS = 2
 LATENTS = "latents"  # the pseudo-scenario of Fig. 4.6: latents on parts 1-7 and their t-SNE (scripts/dump_latents.py)
 LATENT_EPISODES = 2  # per part: 7 x 2 episodes, ~1.4k latents, ~2 min of rollouts
 
@@ -72,8 +76,8 @@ class PseudoScenario(NamedTuple):
 PSEUDO_SCENARIOS: dict[str, PseudoScenario] = {
     ADAPTATION: PseudoScenario(
         lambda run_dir, trials: [sys.executable, str(ROOT / "scripts" / "adapt.py"), str(run_dir), "--below",
-                                 str(ADAPT_BELOW), "--episodes", str(ADAPT_EPISODES), "--trials", str(trials),
-                                 "--no-progress"],
+                                 str(ADAPT_BELOW), "--max-parts", str(ADAPT_MAX_PARTS), "--episodes",
+                                 str(ADAPT_EPISODES), "--stop-at-full", "--trials", str(trials), "--no-progress"],
         "adaptation/summary.json"),
     LATENTS: PseudoScenario(
         lambda run_dir, trials: [sys.executable, str(ROOT / "scripts" / "dump_latents.py"), str(run_dir),
@@ -171,8 +175,9 @@ def main() -> None:
     parser.add_argument("--scenarios", nargs="+", default=[], metavar="SCENARIO",
                         help="training runs: zero-shot scenarios (scripts/transfer_eval.py) each run evaluates "
                              "before it counts as done: robustness transferability cross_domain, and adaptation "
-                             f"(scripts/adapt.py: {ADAPT_EPISODES} fine-tuning episodes on every transferability "
-                             f"part under {ADAPT_BELOW:.0%} zero-shot; needs transferability), latents "
+                             f"(scripts/adapt.py: up to {ADAPT_EPISODES} fine-tuning episodes, until 100 %%, on "
+                             f"the {ADAPT_MAX_PARTS} worst transferability parts under {100 * ADAPT_BELOW:.0f} %% zero-shot; "
+                             f"needs transferability), latents "
                              f"(scripts/dump_latents.py: {LATENT_EPISODES} episodes per part, for Fig. 4.6)")
     parser.add_argument("--scenario-trials", type=int, default=100, help="trials per scenario cell (default 100)")
     argv = sys.argv[1:]
@@ -228,7 +233,7 @@ def main() -> None:
     while pending or active:
         while pending and len(active) < args.jobs:
             launch(*pending.pop(0))
-        time.sleep(5)
+        time.sleep(POLL_S)
         for item in list(active):
             label, run_dir, rest, proc, log = item
             if proc.poll() is None:

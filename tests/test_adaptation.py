@@ -45,6 +45,10 @@ def test_parts_below_reads_the_zero_shot_table(tmp_path):
     write_csv([_row("part2", 0.5), _row("part3", 0.9), _row("part4", 0.2, tc=2), _row("part5", 0.0)],
               tmp_path / "transfer" / "transferability" / "eval.csv")
     assert parts_below(tmp_path, 0.9) == ["part2", "part5"]  # TC1 only; 90 % is not below 90 %
+    assert parts_below(tmp_path, 0.9, max_parts=1) == ["part5"]  # the worst one
+    assert parts_below(tmp_path, 0.9, max_parts=5) == ["part2", "part5"]
+    with pytest.raises(ValueError, match="max_parts must be None or >= 1, got 0"):
+        parts_below(tmp_path, 0.9, max_parts=0)
     with pytest.raises(FileNotFoundError, match="transfer_eval.py"):
         parts_below(tmp_path / "nope", 0.9)
     with pytest.raises(ValueError, match="unknown scenario 'moon'"):
@@ -67,6 +71,8 @@ def test_finetune_config_swaps_the_part_and_keeps_the_hyperparameters(trained):
     assert c.train.learning_starts == cfg.buffer.batch_size and list(c.eval.test_cases) == [1]
     assert c.init_from == str(run / "checkpoints" / "last.pt") and c.resume == "auto"
     assert c.train.updates_per_batch == cfg.train.updates_per_batch and c.loss == cfg.loss
+    assert c.train.stop_after_successes is None
+    assert finetune_config(cfg, "part3", "x", episodes=100, trials=20, stop_at_full=True).train.stop_after_successes == 10
     with pytest.raises(ValueError, match="episodes >= 1"):
         finetune_config(cfg, "part3", "x", episodes=0, trials=1)
 

@@ -303,3 +303,33 @@ def test_sigterm_saves_exits_143_and_resume_continues(tmp_path):
     assert final["env_steps"] >= saved["env_steps"] + 100 and final["updates"] > saved["updates"]
     resumed_history = torch.load(ckpt, weights_only=True)["extra"]["history"]
     assert resumed_history[:len(history)] == history  # the first session's learning curve carried over
+
+
+def test_stop_after_successes_ends_the_episode_budget_at_the_first_run_of_successes(tmp_path):
+    from tensordict import TensorDict
+
+    updater = SimpleNamespace(num_updates=0, state_dict=dict, optimizers={})
+    loop = OffPolicyLoop(collector=StandInCollector(lambda: None), buffer=None, updater=updater, modules={},
+                         loggers=None, run_dir=tmp_path, total_env_steps=10, progress=False, max_episodes=8,
+                         stop_after_successes=3)
+
+    def episodes(*success):  # one finished episode per entry, as the collector's ("next", done/success) hold them
+        n = len(success)
+        return TensorDict({"next": {"done": torch.ones(n, 1, dtype=torch.bool),
+                                    "success": torch.tensor(success, dtype=torch.bool).reshape(n, 1)}}, [n])
+
+    loop._record_episodes(episodes(True, True, False, True))
+    assert not loop._episode_budget_reached()  # 1 success in a row
+    loop._record_episodes(episodes(True))
+    assert not loop._episode_budget_reached()
+    loop._record_episodes(episodes(True))
+    assert loop._episode_budget_reached() and loop.counters["episodes"] == 6
+    plain = OffPolicyLoop(collector=StandInCollector(lambda: None), buffer=None, updater=updater, modules={},
+                          loggers=None, run_dir=tmp_path, total_env_steps=10, progress=False, max_episodes=2)
+    plain._record_episodes(episodes(True))
+    assert not plain._episode_budget_reached()
+    plain._record_episodes(episodes(False))
+    assert plain._episode_budget_reached()  # max_episodes alone
+    with pytest.raises(ValueError, match="stop_after_successes must be None or >= 1, got 0"):
+        OffPolicyLoop(collector=StandInCollector(lambda: None), buffer=None, updater=updater, modules={},
+                      loggers=None, run_dir=tmp_path, total_env_steps=10, progress=False, stop_after_successes=0)

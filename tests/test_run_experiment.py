@@ -16,6 +16,7 @@ def run_experiment(tmp_path, monkeypatch):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     monkeypatch.setattr(module, "ROOT", tmp_path)
+    monkeypatch.setattr(module, "POLL_S", 0.05)
     # A stand-in for scripts/train.py: writes what a finished training run leaves in hydra.run.dir.
     fake_train = tmp_path / "scripts" / "train.py"
     fake_train.parent.mkdir()
