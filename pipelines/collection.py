@@ -21,10 +21,10 @@ COLLECTOR_MODES = ("sync", "async", "ray")
 def make_collector(env_factory: Callable, policy, *, mode: str = "async", num_actors: int = 1,
                    frames_per_batch: int = 10, total_frames: int = -1, init_random_frames: int = 400,
                    device: str = "cpu", address: str | None = None, num_cpus: int | None = None,
-                   actor_resources: Mapping[str, Any] | None = None):
+                   actor_resources: Mapping[str, Any] | None = None, weight_sync_timeout_s: float | None = None):
     """`sync`: one env stepped in the learner's process (deterministic; tests, debugging).
     `async`: `num_actors` env processes (Ape-X). `ray`: `num_actors` remote Ray actors (Ape-X on a Ray
-    cluster; `address`, `num_cpus` and `actor_resources`: see `peginsert.pipelines.ray_collection`).
+    cluster; `address`, `num_cpus`, `actor_resources` and `weight_sync_timeout_s`: see `peginsert.pipelines.ray_collection`).
     `init_random_frames` are collected with uniform random actions (thesis: 400 exploration steps)."""
     if mode not in COLLECTOR_MODES:
         raise ValueError(f"collector mode {mode!r} is unknown; allowed: {list(COLLECTOR_MODES)}")
@@ -36,9 +36,11 @@ def make_collector(env_factory: Callable, policy, *, mode: str = "async", num_ac
         return make_ray_collector(env_factory, policy, num_actors=num_actors, frames_per_batch=frames_per_batch,
                                   total_frames=total_frames, init_random_frames=init_random_frames,
                                   device=device, address=address, num_cpus=num_cpus,
-                                  actor_resources=actor_resources)
-    ray_only = {k: v for k, v in dict(address=address, num_cpus=num_cpus, actor_resources=actor_resources).items()
-                if v is not None}
+                                  actor_resources=actor_resources,
+                                  **({} if weight_sync_timeout_s is None else
+                                     {"weight_sync_timeout_s": weight_sync_timeout_s}))
+    ray_only = {k: v for k, v in dict(address=address, num_cpus=num_cpus, actor_resources=actor_resources,
+                                      weight_sync_timeout_s=weight_sync_timeout_s).items() if v is not None}
     if ray_only:
         raise ValueError(f"{sorted(ray_only)} are options of collector mode 'ray', not of {mode!r}")
     common = dict(policy=policy, frames_per_batch=frames_per_batch, total_frames=total_frames,

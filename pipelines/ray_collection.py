@@ -12,10 +12,12 @@ Imported only for `collector=ray`: importing TorchRL's distributed collectors im
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import warnings
 from collections.abc import Callable, Mapping
+from datetime import timedelta
 from typing import Any
 
 from torchrl.collectors import Collector
@@ -70,10 +72,30 @@ def ray_init_config(address: str | None = None, num_cpus: int | None = None) -> 
     return config
 
 
+@contextlib.contextmanager
+def weight_sync_timeout(seconds: float):
+    """TorchRL's Ray weight-sync rendezvous with a `seconds` timeout instead of its fixed 60 s.
+
+    Why by hand: torchrl 0.14.1 hard-codes `torchrl.weight_update._ray._DIST_TIMEOUT` (60 s) for the store and the
+    Gloo group, with no option. The rendezvous starts a helper Ray actor (a fresh worker process importing torch)
+    that every receiver waits for, and on a loaded 2-core machine that start alone exceeds 60 s (measured here:
+    `DistStoreError: wait timeout after 60000ms` with two training runs beside the tests). The module global is
+    read when the connection is made, so setting it around the first weight push is enough; the group keeps
+    the longer timeout for its later broadcasts."""
+    from torchrl.weight_update import _ray as torchrl_ray
+
+    previous = torchrl_ray._DIST_TIMEOUT
+    torchrl_ray._DIST_TIMEOUT = max(previous, timedelta(seconds=float(seconds)))
+    try:
+        yield
+    finally:
+        torchrl_ray._DIST_TIMEOUT = previous
+
+
 def make_ray_collector(env_factory: Callable, policy, *, num_actors: int = 2, frames_per_batch: int = 10,
                        total_frames: int = -1, init_random_frames: int = 400, device: str = "cpu",
                        address: str | None = None, num_cpus: int | None = None,
-                       actor_resources: Mapping[str, Any] | None = None):
+                       actor_resources: Mapping[str, Any] | None = None, weight_sync_timeout_s: float = 600.0):
     """Ape-X collection with TorchRL's `RayCollector` over `num_actors` remote `Collector` actors.
 
     `address`, `num_cpus`: see `ray_init_config`; a Ray runtime already initialised in this process
@@ -81,9 +103,12 @@ def make_ray_collector(env_factory: Callable, policy, *, num_actors: int = 2, fr
     one CPU, no GPU: the actors step the env and run the policy on CPU). `env_factory` and `policy` are
     pickled into the actors, so on a cluster every node needs the same install of this package.
     `init_random_frames` are split evenly over the actors; `total_frames` -1 collects until the learner
-    stops. The policy's current weights reach every actor before this returns."""
+    stops. `weight_sync_timeout_s`: how long the actors may take to join the weight sync (`weight_sync_timeout`).
+    The policy's current weights reach every actor before this returns."""
     if num_actors < 1:
         raise ValueError(f"collector.num_actors must be >= 1, got {num_actors}")
+    if not weight_sync_timeout_s > 0:
+        raise ValueError(f"collector.weight_sync_timeout_s must be > 0, got {weight_sync_timeout_s}")
     try:
         import ray  # noqa: F401  (RayCollector imports it lazily and says little when it is missing)
     except ImportError as err:
@@ -104,7 +129,8 @@ def make_ray_collector(env_factory: Callable, policy, *, num_actors: int = 2, fr
             device=device, sync=False, update_after_each_batch=True, remote_configs=resources,
             ray_init_config=ray_init_config(address, num_cpus))
     try:
-        collector.update_policy_weights_()  # connect the weight-sync scheme and send the initial weights
+        with weight_sync_timeout(weight_sync_timeout_s):
+            collector.update_policy_weights_()  # connect the weight-sync scheme and send the initial weights
     except BaseException:
         collector.shutdown()
         raise

@@ -82,6 +82,26 @@ def test_more_actors_than_the_cluster_can_place_is_an_error(ray_cluster, tmp_pat
     assert time.time() - t0 < 60 and wait_cpus_free() == NUM_CPUS
 
 
+def test_weight_sync_timeout_lengthens_torchrl_rendezvous_and_restores_it():
+    from datetime import timedelta
+
+    from torchrl.weight_update import _ray as torchrl_ray
+
+    from peginsert.pipelines.ray_collection import weight_sync_timeout
+
+    default = torchrl_ray._DIST_TIMEOUT
+    with weight_sync_timeout(600):
+        assert torchrl_ray._DIST_TIMEOUT == timedelta(seconds=600)
+    assert torchrl_ray._DIST_TIMEOUT == default
+    with weight_sync_timeout(1):  # never shorter than TorchRL's own
+        assert torchrl_ray._DIST_TIMEOUT == default
+    with pytest.raises(RuntimeError), weight_sync_timeout(600):
+        raise RuntimeError("connect failed")
+    assert torchrl_ray._DIST_TIMEOUT == default
+    with pytest.raises(ValueError, match="collector.weight_sync_timeout_s must be > 0, got 0"):
+        make_collector(lambda: None, None, mode="ray", weight_sync_timeout_s=0)
+
+
 def test_learner_weights_reach_the_remote_actors(ray_cluster, tmp_path):
     modules, loop, _ = build(tiny_cfg("train.total_env_steps=1000"), tmp_path)
     with loop:
