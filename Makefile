@@ -147,10 +147,13 @@ results-chapter3: setup
 CH4_SEEDS ?= 0 1 2
 CH4_JOBS ?= 1
 CH4_SCENARIO_TRIALS ?= 20
+# The 7 test cases after training: 30 trials each, not 100: a policy that fails runs every trial to the 100-step
+# limit, and 7 x 100 such trials with two cameras rendered take ~35 min on a loaded machine, more than the scenarios.
+CH4_EVAL_TRIALS ?= 30
 CH4_METHODS := sac drq svea pad deepmdp dbc
 ch4_experiment = $(EXPERIMENT) $(1) --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) \
 	--scenarios robustness transferability cross_domain adaptation latents --scenario-trials $(CH4_SCENARIO_TRIALS) \
-	-- $(2) uncertainty=realistic
+	-- $(2) uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS)
 .PHONY: results-ch4-train results-chapter4 $(CH4_METHODS:%=results-ch4-%)
 results-ch4-sac: setup
 	$(call ch4_experiment,sac_cpu_realistic_ch4,pipeline=sac_cpu)
@@ -165,7 +168,7 @@ results-ch4-mvdeepmdp: setup
 # each evaluated zero-shot on Table 4.2 (transferability); 3 seeds for the fusions, CH4_VARIANT_SEEDS (2) else.
 CH4_VARIANT_SEEDS ?= 0 1
 ch4_variant = $(EXPERIMENT) $(1) --seeds $(2) --jobs $(CH4_JOBS) --scenarios transferability $(4) \
-	--scenario-trials $(CH4_SCENARIO_TRIALS) -- $(MVDEEPMDP_CH4) $(3) uncertainty=realistic
+	--scenario-trials $(CH4_SCENARIO_TRIALS) -- $(MVDEEPMDP_CH4) $(3) uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS)
 .PHONY: results-ch4-mvdeepmdp results-ch4-fusion results-ch4-ablation results-ch4-state-processing results-ch4-figures
 results-ch4-fusion: setup
 	for f in poe moe naive; do $(call ch4_variant,mvdeepmdp_$${f}_realistic,$(CH4_SEEDS),fusion=$$f,latents) || exit 1; done
