@@ -139,8 +139,8 @@ results-chapter3: setup
 # --- Chapter 4 (issue 10): each method trained on part1/pcb1 in `realistic`, then evaluated, in the same job,
 # on the 7 test cases and zero-shot on Tables 4.1-4.3 (robustness, transferability, cross-domain; TC1,
 # CH4_SCENARIO_TRIALS trials per part/board: 20, not the thesis' 100, so one run's scenarios take ~20 min), then
-# fine-tuned for 100 episodes on every Table 4.2 part under 90 % zero-shot (Fig. 4.3, scripts/adapt.py), and
-# its latents on parts 1-7 kept for Fig. 4.6 (scripts/dump_latents.py, 2 episodes per part).
+# its latents on parts 1-7 kept for Fig. 4.6 (scripts/dump_latents.py, 2 episodes per part), then (seed 0)
+# fine-tuned on its 2 worst Table 4.2 parts under 90 % zero-shot, up to 100 episodes each (Fig. 4.3, scripts/adapt.py).
 # The representation learners train at the chapter-4 disturbance of their presets (l_xy 5 mm / l_psi 15 deg,
 # §4.2.1); SAC is the chapter-3 sac_cpu run, as the thesis reuses its chapter-3 checkpoint (§4.3). Rerunning a
 # target skips every seed already under results/ and resumes the others (CH4_SEEDS picks seeds).
@@ -150,9 +150,13 @@ CH4_SCENARIO_TRIALS ?= 20
 # The 7 test cases after training: 30 trials each, not 100: a policy that fails runs every trial to the 100-step
 # limit, and 7 x 100 such trials with two cameras rendered take ~35 min on a loaded machine, more than the scenarios.
 CH4_EVAL_TRIALS ?= 30
+# Fig. 4.3 from seed 0 of each method: one fine-tuning of 2 parts costs up to another training run (2 x 100 episodes
+# of up to 100 steps) and the figure is a curve, not a ranking.
+CH4_ADAPT_SEEDS ?= 0
 CH4_METHODS := sac drq svea pad deepmdp dbc
 ch4_experiment = $(EXPERIMENT) $(1) --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) \
-	--scenarios robustness transferability cross_domain adaptation latents --scenario-trials $(CH4_SCENARIO_TRIALS) \
+	--scenarios robustness transferability cross_domain latents adaptation --adaptation-seeds $(CH4_ADAPT_SEEDS) \
+	--scenario-trials $(CH4_SCENARIO_TRIALS) \
 	-- $(2) uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS)
 .PHONY: results-ch4-train results-chapter4 $(CH4_METHODS:%=results-ch4-%)
 results-ch4-sac: setup

@@ -73,27 +73,28 @@ class PseudoScenario(NamedTuple):
     marker: str  # relative to the run directory
 
 
+#: in the order they run after the tables, the cheap one first
 PSEUDO_SCENARIOS: dict[str, PseudoScenario] = {
+    LATENTS: PseudoScenario(
+        lambda run_dir, trials: [sys.executable, str(ROOT / "scripts" / "dump_latents.py"), str(run_dir),
+                                 "--episodes", str(LATENT_EPISODES), "--out", str(run_dir / LATENTS)],
+        "latents/separation.csv"),
     ADAPTATION: PseudoScenario(
         lambda run_dir, trials: [sys.executable, str(ROOT / "scripts" / "adapt.py"), str(run_dir), "--below",
                                  str(ADAPT_BELOW), "--max-parts", str(ADAPT_MAX_PARTS), "--episodes",
                                  str(ADAPT_EPISODES), "--stop-at-full", "--trials", str(trials), "--no-progress"],
         "adaptation/summary.json"),
-    LATENTS: PseudoScenario(
-        lambda run_dir, trials: [sys.executable, str(ROOT / "scripts" / "dump_latents.py"), str(run_dir),
-                                 "--episodes", str(LATENT_EPISODES), "--out", str(run_dir / LATENTS)],
-        "latents/separation.csv"),
 }
 
 
 def scenario_commands(run_dir: Path, scenarios: list[str], trials: int) -> list[list[str]]:
     """The zero-shot scenario evaluation of one trained run (scripts/transfer_eval.py, on its checkpoint), then
-    its pseudo-scenarios: `adaptation` (fine-tuning on the transferability parts it fails, scripts/adapt.py) and
-    `latents` (scripts/dump_latents.py)."""
+    its pseudo-scenarios: `latents` (scripts/dump_latents.py) and `adaptation` (fine-tuning on the transferability
+    parts it fails, scripts/adapt.py)."""
     zero_shot = [s for s in scenarios if s not in PSEUDO_SCENARIOS]
     commands = [[sys.executable, str(ROOT / "scripts" / "transfer_eval.py"), str(run_dir), "--scenarios",
                  *zero_shot, "--trials", str(trials), "--no-progress"]] if zero_shot else []
-    commands += [PSEUDO_SCENARIOS[s].command(run_dir, trials) for s in scenarios if s in PSEUDO_SCENARIOS]
+    commands += [pseudo.command(run_dir, trials) for name, pseudo in PSEUDO_SCENARIOS.items() if name in scenarios]
     return commands
 
 
@@ -180,6 +181,9 @@ def main() -> None:
                              f"needs transferability), latents "
                              f"(scripts/dump_latents.py: {LATENT_EPISODES} episodes per part, for Fig. 4.6)")
     parser.add_argument("--scenario-trials", type=int, default=100, help="trials per scenario cell (default 100)")
+    parser.add_argument("--adaptation-seeds", type=int, nargs="+", default=None, metavar="SEED",
+                        help="with the adaptation scenario: only the runs of these seeds adapt (default: every "
+                             "seed; seeds not in --seeds are ignored)")
     argv = sys.argv[1:]
     split = argv.index("--") if "--" in argv else len(argv)
     args = parser.parse_args(argv[:split])
@@ -196,14 +200,21 @@ def main() -> None:
     if ADAPTATION in args.scenarios and "transferability" not in args.scenarios:
         parser.error("the adaptation scenario fine-tunes on the parts the run fails in transferability: "
                      "add transferability to --scenarios")
+    if args.adaptation_seeds is not None and ADAPTATION not in args.scenarios:
+        parser.error(f"--adaptation-seeds {args.adaptation_seeds} picks the runs that take the adaptation scenario: "
+                     "add adaptation to --scenarios")
     runs = run_commands(args.name, args)
     results = ROOT / "results" / args.name
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    evaluation_only, scenarios = bool(args.methods), list(args.scenarios)
-    kept = [run for run in runs if committed(results / run[0], evaluation_only, scenarios)]
+    evaluation_only = bool(args.methods)
+    adapting = {f"seed{s}" for s in (args.seeds if args.adaptation_seeds is None else args.adaptation_seeds)} \
+        if args.seeds else set()
+    run_scenarios = {label: [s for s in args.scenarios if s != ADAPTATION or label in adapting]
+                     for label, _, _ in runs}
+    kept = [run for run in runs if committed(results / run[0], evaluation_only, run_scenarios[run[0]])]
     for label, _, _ in kept:
         print(f"[{args.name}] {label} already in {results / label}: skipped", flush=True)
-    done = [run for run in runs if run not in kept and finished(run[2], evaluation_only, scenarios)]
+    done = [run for run in runs if run not in kept and finished(run[2], evaluation_only, run_scenarios[run[0]])]
     for label, _, run_dir in done:
         collect(run_dir, results / label)
         print(f"[{args.name}] {label} already complete -> {results / label}", flush=True)
@@ -213,6 +224,7 @@ def main() -> None:
         if (label, cmd, run_dir) in kept or (label, cmd, run_dir) in done:
             continue
         steps = [] if finished(run_dir, evaluation_only) else [cmd]
+        scenarios = run_scenarios[label]
         if scenarios:
             # zero-shot: all of them again if one is missing (transfer.md holds every table); each missing pseudo-scenario
             zero_shot = [s for s in scenarios if s not in PSEUDO_SCENARIOS]
@@ -246,7 +258,8 @@ def main() -> None:
                 print(f"[{args.name}] {label} FAILED (exit {proc.returncode}) after {minutes:.1f} min; "
                       f"see {run_dir / 'experiment.log'}", flush=True)
                 continue
-            if rest:
+            if rest:  # what is finished reaches results/ now: a session that ends mid-run keeps it
+                collect(run_dir, results / label)
                 launch(label, run_dir, rest)
                 continue
             collect(run_dir, results / label)

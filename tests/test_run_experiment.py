@@ -37,7 +37,8 @@ def run_experiment(tmp_path, monkeypatch):
         "(run / 'transfer' / 'transfer.md').write_text('tables')\n")
     # A stand-in for scripts/adapt.py: needs the transferability table, writes adaptation/summary.json.
     (tmp_path / "scripts" / "adapt.py").write_text(
-        "import sys\nfrom pathlib import Path\n"
+        "import os, sys\nfrom pathlib import Path\n"
+        "assert not os.environ.get('FAKE_ADAPT_FAILS'), 'adaptation failed'\n"
         "run = Path(sys.argv[1]); below = sys.argv[sys.argv.index('--below') + 1]\n"
         "assert (run / 'transfer' / 'transferability' / 'eval.csv').exists(), 'adapted before the zero-shot table'\n"
         "(run / 'adaptation' / 'part2').mkdir(parents=True, exist_ok=True)\n"
@@ -179,3 +180,44 @@ def test_latents_run_alone_when_only_they_are_missing_and_are_collected(run_expe
     assert (latents / "latents_gpoe.npz").read_bytes() == b"npz"
     run_experiment.main()  # complete now: skipped
     assert "seed0 already in" in capsys.readouterr().out
+
+
+def test_adaptation_seeds_pick_the_runs_that_adapt(run_experiment, tmp_path, monkeypatch, capsys):
+    argv = ["run_experiment.py", "exp", "--seeds", "0", "1", "--scenarios", "transferability", "latents", "adaptation",
+            "--adaptation-seeds", "0"]
+    monkeypatch.setattr(sys, "argv", argv)
+    run_experiment.main()
+    out = capsys.readouterr().out
+    assert out.count("adapt.py") == 1 and out.count("dump_latents.py") == 2
+    assert out.index("dump_latents.py") < out.index("adapt.py")  # the cheap pseudo-scenario first
+    results = tmp_path / "results" / "exp"
+    assert (results / "seed0" / "adaptation" / "summary.json").exists()
+    assert not (results / "seed1" / "adaptation").exists() and (results / "seed1" / "latents" / "separation.csv").exists()
+    run_experiment.main()  # both complete for what they take part in: skipped
+    out = capsys.readouterr().out
+    assert "seed0 already in" in out and "seed1 already in" in out
+    monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "2", "--scenarios", "transferability",
+                                      "adaptation", "--adaptation-seeds", "0"])
+    run_experiment.main()  # seed 2 does not adapt
+    assert "adapt.py" not in capsys.readouterr().out and not (results / "seed2" / "adaptation").exists()
+    monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0", "--scenarios", "transferability",
+                                      "--adaptation-seeds", "0"])
+    with pytest.raises(SystemExit):
+        run_experiment.main()
+    assert "--adaptation-seeds [0] picks the runs that take the adaptation scenario" in capsys.readouterr().err
+
+
+def test_finished_steps_reach_results_before_a_later_step_fails(run_experiment, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("FAKE_ADAPT_FAILS", "1")
+    monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0", "--scenarios", "transferability",
+                                      "adaptation"])
+    with pytest.raises(SystemExit, match="runs failed: \\['seed0'\\]"):
+        run_experiment.main()
+    seed0 = tmp_path / "results" / "exp" / "seed0"
+    assert (seed0 / "eval.csv").read_text() == "test_case,success_rate\n1,0.5\n"
+    assert (seed0 / "transfer" / "transferability" / "eval.csv").exists() and not (seed0 / "adaptation").exists()
+    monkeypatch.delenv("FAKE_ADAPT_FAILS")
+    capsys.readouterr()
+    run_experiment.main()  # partly in results/, not committed: the missing step runs, on the kept outputs
+    out = capsys.readouterr().out
+    assert "adapt.py" in out and "train.py" not in out and (seed0 / "adaptation" / "summary.json").exists()
