@@ -223,6 +223,8 @@ def main() -> None:
     for label, cmd, run_dir in runs:
         if (label, cmd, run_dir) in kept or (label, cmd, run_dir) in done:
             continue
+        if finished(run_dir, evaluation_only):  # trained earlier, scenarios missing: what exists is kept now
+            collect(run_dir, results / label)
         steps = [] if finished(run_dir, evaluation_only) else [cmd]
         scenarios = run_scenarios[label]
         if scenarios:

@@ -28,7 +28,8 @@ def run_experiment(tmp_path, monkeypatch):
         "(run / 'summary.json').write_text(json.dumps({'seed': int(args['seed'])}))\n")
     # A stand-in for scripts/transfer_eval.py: one eval.csv per scenario under <run>/transfer/.
     (tmp_path / "scripts" / "transfer_eval.py").write_text(
-        "import sys\nfrom pathlib import Path\n"
+        "import os, sys\nfrom pathlib import Path\n"
+        "assert not os.environ.get('FAKE_TRANSFER_FAILS'), 'transfer evaluation failed'\n"
         "run = Path(sys.argv[1]); i = sys.argv.index('--scenarios'); j = sys.argv.index('--trials')\n"
         "assert (run / 'summary.json').exists(), 'evaluated before training finished'\n"
         "for s in sys.argv[i + 1:j]:\n"
@@ -153,6 +154,18 @@ def test_a_run_missing_only_its_adaptation_runs_adapt_alone(run_experiment, tmp_
     out = capsys.readouterr().out
     assert "adapt.py" in out and "train.py" not in out and "transfer_eval.py" not in out
     assert (tmp_path / "results" / "exp" / "seed0" / "adaptation" / "summary.json").exists()
+
+
+def test_a_trained_run_reaches_results_before_its_scenarios_run(run_experiment, tmp_path, monkeypatch, capsys):
+    run_dir = tmp_path / "outputs" / "experiments" / "exp" / "seed0"
+    run_dir.mkdir(parents=True)
+    (run_dir / "eval.csv").write_text("test_case,success_rate\n1,0.75\n")
+    (run_dir / "summary.json").write_text("{}")
+    monkeypatch.setenv("FAKE_TRANSFER_FAILS", "1")  # the first step after training fails
+    monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0", "--scenarios", "transferability"])
+    with pytest.raises(SystemExit):
+        run_experiment.main()
+    assert (tmp_path / "results" / "exp" / "seed0" / "eval.csv").read_text() == "test_case,success_rate\n1,0.75\n"
 
 
 def test_adaptation_without_transferability_is_refused(run_experiment, monkeypatch, capsys):
