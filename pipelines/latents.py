@@ -160,6 +160,7 @@ def plot_tsne(panels: Mapping[str, Mapping[str, np.ndarray]], path: str | Path, 
     import matplotlib.pyplot as plt
 
     from peginsert.envs.catalogue import catalogue_order
+    from peginsert.pipelines.eval_report import save_figure
 
     parts = sorted({str(p) for data in panels.values() for p in data["part"]}, key=catalogue_order)
     colours = {p: plt.cm.tab10(i % 10) for i, p in enumerate(parts)}
@@ -178,9 +179,4 @@ def plot_tsne(panels: Mapping[str, Mapping[str, np.ndarray]], path: str | Path, 
         ax.set_xticks([])
         ax.set_yticks([])
     axes.flat[len(panels) - 1].legend(loc="best", fontsize=8, markerscale=2)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

@@ -61,6 +61,18 @@ def _commit(results: Path, label: str, rate: str) -> None:
     (results / label / "summary.json").write_text("{}")
 
 
+def _trained_outputs(tmp_path: Path, transferability: bool = False) -> Path:
+    """outputs/ of a seed0 run trained (and with `transferability`, evaluated on it) by an earlier invocation."""
+    run_dir = tmp_path / "outputs" / "experiments" / "exp" / "seed0"
+    run_dir.mkdir(parents=True)
+    if transferability:
+        (run_dir / "transfer" / "transferability").mkdir(parents=True)
+        (run_dir / "transfer" / "transferability" / "eval.csv").write_text("scenario,trials\ntransferability,3\n")
+    (run_dir / "eval.csv").write_text("test_case,success_rate\n1,0.75\n")
+    (run_dir / "summary.json").write_text("{}")
+    return run_dir
+
+
 def test_committed_runs_are_skipped_on_a_fresh_machine(run_experiment, tmp_path, monkeypatch, capsys):
     results = tmp_path / "results" / "exp"
     _commit(results, "seed0", "1.0")  # committed by an earlier session; outputs/ is gone
@@ -143,11 +155,7 @@ def test_adaptation_runs_after_the_zero_shot_tables_and_is_collected(run_experim
 
 
 def test_a_run_missing_only_its_adaptation_runs_adapt_alone(run_experiment, tmp_path, monkeypatch, capsys):
-    run_dir = tmp_path / "outputs" / "experiments" / "exp" / "seed0"
-    (run_dir / "transfer" / "transferability").mkdir(parents=True)
-    (run_dir / "transfer" / "transferability" / "eval.csv").write_text("scenario,trials\ntransferability,3\n")
-    (run_dir / "eval.csv").write_text("test_case,success_rate\n1,0.75\n")
-    (run_dir / "summary.json").write_text("{}")
+    _trained_outputs(tmp_path, transferability=True)
     monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0", "--scenarios", "transferability",
                                       "adaptation"])
     run_experiment.main()
@@ -157,10 +165,7 @@ def test_a_run_missing_only_its_adaptation_runs_adapt_alone(run_experiment, tmp_
 
 
 def test_a_trained_run_reaches_results_before_its_scenarios_run(run_experiment, tmp_path, monkeypatch, capsys):
-    run_dir = tmp_path / "outputs" / "experiments" / "exp" / "seed0"
-    run_dir.mkdir(parents=True)
-    (run_dir / "eval.csv").write_text("test_case,success_rate\n1,0.75\n")
-    (run_dir / "summary.json").write_text("{}")
+    _trained_outputs(tmp_path)
     monkeypatch.setenv("FAKE_TRANSFER_FAILS", "1")  # the first step after training fails
     monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0", "--scenarios", "transferability"])
     with pytest.raises(SystemExit):
@@ -175,14 +180,9 @@ def test_adaptation_without_transferability_is_refused(run_experiment, monkeypat
     assert "add transferability to --scenarios" in capsys.readouterr().err
 
 
-
 def test_latents_run_alone_when_only_they_are_missing_and_are_collected(run_experiment, tmp_path, monkeypatch,
                                                                         capsys):
-    run_dir = tmp_path / "outputs" / "experiments" / "exp" / "seed0"
-    (run_dir / "transfer" / "transferability").mkdir(parents=True)
-    (run_dir / "transfer" / "transferability" / "eval.csv").write_text("scenario,trials\ntransferability,3\n")
-    (run_dir / "eval.csv").write_text("test_case,success_rate\n1,0.75\n")
-    (run_dir / "summary.json").write_text("{}")
+    _trained_outputs(tmp_path, transferability=True)
     monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0", "--scenarios", "transferability",
                                       "latents"])
     run_experiment.main()
