@@ -32,7 +32,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from peginsert.pipelines.env_factory import cell_env_kwargs
-from peginsert.pipelines.evaluation import ConstantPolicyFactory, evaluate, write_csv
+from peginsert.pipelines.evaluation import ConstantPolicyFactory, evaluate, load_rows, write_csv
 
 __all__ = ["LOADERS", "SCENARIOS", "THESIS_TABLES", "Scenario", "eval_env_kwargs", "load_run_config",
            "load_trained_policy", "run_scenario", "run_transfer", "scenario_markdown"]
@@ -218,7 +218,11 @@ def run_transfer(run: str | Path, *, scenarios: Sequence[str] = tuple(SCENARIOS)
                             method=method, parts=parts, progress=progress, workers=workers)
         write_csv(rows, out_dir / name / "eval.csv")
         results[name] = rows
-        sections += [scenario_markdown(scenario, rows), ""]
+    # transfer.md holds every scenario evaluated into out_dir so far, so a sweep re-runs only the missing ones
+    for name in SCENARIOS:
+        csv_path = out_dir / name / "eval.csv"
+        if name in results or csv_path.exists():
+            sections += [scenario_markdown(name, results[name] if name in results else load_rows(csv_path)), ""]
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "transfer.md").write_text("\n".join(sections))
     return results

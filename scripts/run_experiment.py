@@ -228,10 +228,8 @@ def main() -> None:
         steps = [] if finished(run_dir, evaluation_only) else [cmd]
         scenarios = run_scenarios[label]
         if scenarios:
-            # zero-shot: all of them again if one is missing (transfer.md holds every table); each missing pseudo-scenario
-            zero_shot = [s for s in scenarios if s not in PSEUDO_SCENARIOS]
-            todo = zero_shot if not scenarios_done(run_dir, zero_shot) else []
-            todo += [s for s in scenarios if s in PSEUDO_SCENARIOS and not scenario_done(run_dir, s)]
+            # only the missing ones (transfer.md is rebuilt from every scenario's eval.csv)
+            todo = [s for s in scenarios if not scenario_done(run_dir, s)]
             steps += scenario_commands(run_dir, todo, args.scenario_trials)
         pending.append((label, run_dir, steps))
     active, failed = [], []

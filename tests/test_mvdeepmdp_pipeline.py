@@ -211,6 +211,11 @@ def test_transfer_eval_of_a_sac_checkpoint(tmp_path):
     md = (tmp_path / "zero_shot" / "transfer.md").read_text()
     assert "pcba1 (PCBA Layout 1)" in md and "| SVEA (thesis) | 100 | 100 |" in md and "Block 1" in md
     assert load_rows(tmp_path / "zero_shot" / "cross_domain" / "eval.csv")[0]["method"] == "sac_state"
+    # a later call evaluates one more scenario; transfer.md keeps the tables evaluated before
+    run_transfer(tmp_path, scenarios=["transferability"], trials=1, parts=["part2"], out_dir=tmp_path / "zero_shot",
+                 progress=False)
+    md = (tmp_path / "zero_shot" / "transfer.md").read_text()
+    assert md.index("Robustness") < md.index("Transferability") < md.index("Cross-domain") and "part2 (Type 2)" in md
 
 
 def test_fusion_report_tables_mean_and_range_over_seeds(tmp_path):

@@ -129,6 +129,20 @@ def test_a_run_committed_without_its_scenarios_is_not_skipped(run_experiment, tm
     assert "seed0 already in" in capsys.readouterr().out
 
 
+def test_only_the_missing_zero_shot_scenarios_are_evaluated(run_experiment, tmp_path, monkeypatch, capsys):
+    run_dir = _trained_outputs(tmp_path, transferability=True)  # an interrupted sweep evaluated transferability
+    monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0", "--scenarios", "robustness",
+                                      "transferability", "--scenario-trials", "5"])
+    run_experiment.main()
+    out = capsys.readouterr().out
+    command = next(line for line in out.splitlines() if "transfer_eval.py" in line)
+    assert "robustness" in command and "transferability" not in command
+    assert (run_dir / "transfer" / "transferability" / "eval.csv").read_text().endswith("transferability,3\n")
+    seed0 = tmp_path / "results" / "exp" / "seed0" / "transfer"
+    assert (seed0 / "robustness" / "eval.csv").read_text().endswith("robustness,5\n")
+    assert (seed0 / "transferability" / "eval.csv").exists()
+
+
 def test_unknown_scenario_and_scenarios_for_baselines_are_refused(run_experiment, monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0", "--scenarios", "moon"])
     with pytest.raises(SystemExit):
