@@ -168,6 +168,14 @@ $(filter-out results-ch4-sac,$(CH4_METHODS:%=results-ch4-%)): results-ch4-%: set
 MVDEEPMDP_CH4 ?= pipeline=mvdeepmdp_cpu loss.kl_balance=0.95 loss.detach_next_fusion_weights=true
 results-ch4-mvdeepmdp: setup
 	$(call ch4_experiment,mvdeepmdp_cpu_realistic,$(MVDEEPMDP_CH4) fusion=gpoe)
+# Probe of the 20k-step shortfall (issue 10): MVDeepMDP as results-ch4-mvdeepmdp but trained at the chapter-3
+# disturbance (l_xy 2 mm / l_psi 3 deg), the protocol under which sac_cpu reached 100 % rolling success by 17k steps
+# in `realistic`; evaluated on the 7 test cases and zero-shot on Table 4.2.
+.PHONY: results-ch4-protocol-probe
+results-ch4-protocol-probe: setup
+	$(EXPERIMENT) mvdeepmdp_cpu_realistic_l2mm_3deg --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) --scenarios transferability \
+		--scenario-trials $(CH4_SCENARIO_TRIALS) -- $(MVDEEPMDP_CH4) fusion=gpoe uncertainty=realistic \
+		eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0
 # Figs. 4.5 / 4.7 / 4.8: MVDeepMDP variants (the gPoE / none / independent member is results-ch4-mvdeepmdp),
 # each evaluated zero-shot on Table 4.2 (transferability); 3 seeds for the fusions, CH4_VARIANT_SEEDS (2) else.
 CH4_VARIANT_SEEDS ?= 0 1
