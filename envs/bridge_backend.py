@@ -40,9 +40,6 @@ from peginsert.envs.bridge_protocol import (
 from peginsert.envs.factory import EnvSettings, use_headless_rendering
 from peginsert.envs.mdp import InsertionMDP, Outcome, Pose
 
-use_headless_rendering()  # before dm_control loads the GL driver (see its doc: triton must come first)
-from dm_control.rl.control import PhysicsError  # noqa: E402
-
 
 class TimeStep(NamedTuple):
     observation: collections.OrderedDict
@@ -175,6 +172,10 @@ class BridgeBackend:
         reply = self.client.execute_action(encode_array(np.concatenate([desired.position, desired.rpy])))
         self.state = reply["state"]
         if reply.get("unstable"):
+            use_headless_rendering()  # before dm_control loads the GL driver (see its doc: triton must come first)
+            # the in-process backend's error, for the same handlers
+            from dm_control.rl.control import PhysicsError
+
             raise PhysicsError(f"the cell reported an unstable simulation: {reply.get('error', '')}")
         self.steps += 1
         observation = self._observe()

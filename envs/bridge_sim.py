@@ -43,12 +43,9 @@ from peginsert.envs.bridge_protocol import (
     encode_array,
     encode_rng_state,
 )
-from peginsert.envs.factory import EnvSettings, build_dm_env, use_headless_rendering
+from peginsert.envs.factory import EnvSettings, build_dm_env
 from peginsert.envs.mdp import MDPConfig, Pose, absolute_pose, relative_pose
 from peginsert.envs.poses import mat_to_euler
-
-use_headless_rendering()  # before dm_control loads the GL driver (see its doc: triton must come first)
-from dm_control.rl.control import PhysicsError  # noqa: E402
 
 MM = 1e-3
 MAX_WAYPOINTS = 32
@@ -254,6 +251,9 @@ class SimCell:
                                            Pose(desired[:3], desired[3:]))
         self.physics.set_desired_pose(np.concatenate([position, mat_to_euler(rotation)]))
         self.counts["actions"] += 1
+        # dm_control is loaded with the physics (build_dm_env), not when this module is imported
+        from dm_control.rl.control import PhysicsError
+
         try:
             self.physics.step(self.n_sub_steps)
         except PhysicsError as err:

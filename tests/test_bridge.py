@@ -87,6 +87,21 @@ def test_bridge_episodes_equal_in_process_bitwise():
         assert cell.counts["actions"] > 20 and cell.out_of_bounds == []
 
 
+def test_an_unstable_cell_ends_the_episode_with_the_flag_as_in_process():
+    with served(part="part1", pixels=False) as (cell, server):
+        env = make_env(test_case=1, pixels=False, backend="bridge", address=server.address)
+        td = env.reset()
+        cell.physics.data.qvel[:] = np.nan  # what a blown-up simulation looks like, on the cell's side
+        td["action"] = torch.zeros(4)
+        out = env.step(td)["next"]
+        assert out["unstable"].item() and out["truncated"].item() and not out["success"].item()
+        assert torch.isfinite(out["pose"]).all() and cell.counts["unstable"] == 1
+        td = env.reset()  # the reset trajectories make the cell trustworthy again
+        td["action"] = torch.zeros(4)
+        assert not env.step(td)["next", "unstable"].item()
+        env.close()
+
+
 def test_gym_id_takes_the_bridge_keywords():
     with served(part="part1", pixels=False) as (_, server):
         local = gymnasium.make(ENV_ID, pixels=False)
