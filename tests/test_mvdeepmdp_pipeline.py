@@ -25,8 +25,6 @@ TINY = ["progress=false", "env.image_size=16", "model.image_channels=[4,4,4,4]",
         "model.joint_transition_hidden=[16]", "model.encoder_kwargs.state_hidden=[16]", "loss.hidden=[16,16]",
         "collector=sync", "report.baselines_dir=null", "logger.backends=[csv]"]
 
-torch.set_num_threads(1)
-
 
 def config(*overrides):
     extra = [] if any(o.startswith("fusion=") and o != "fusion=gpoe" for o in overrides) else [

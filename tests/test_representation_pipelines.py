@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 from hydra import compose, initialize_config_dir
 
 from peginsert.pipelines.sac import build, train
@@ -24,8 +23,6 @@ TARGETS = {"drq": "make_drq_updater", "svea": "make_svea_updater", "pad": "make_
            "deepmdp": "make_deepmdp_updater", "dbc": "make_dbc_updater"}
 LOSS_TERM = {"drq": "loss_qvalue", "svea": "loss_qvalue", "pad": "loss_inverse_dynamics", "deepmdp": "loss_transition",
              "dbc": "loss_bisimulation"}
-
-torch.set_num_threads(1)
 
 
 def config(*overrides):
