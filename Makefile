@@ -178,6 +178,11 @@ results-ch4-protocol-probe: setup
 	$(EXPERIMENT) mvdeepmdp_cpu_realistic_l2mm_3deg --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) --scenarios transferability \
 		--scenario-trials $(CH4_SCENARIO_TRIALS) -- $(MVDEEPMDP_CH4) fusion=gpoe uncertainty=realistic \
 		eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0
+# Second probe: MVDeepMDP at the chapter-4 disturbance with sac_cpu's 3 updates per 10-step rollout instead of 1.
+.PHONY: results-ch4-update-probe
+results-ch4-update-probe: setup
+	$(EXPERIMENT) mvdeepmdp_cpu_realistic_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- $(MVDEEPMDP_CH4) \
+		fusion=gpoe uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) train.updates_per_batch=3
 # Figs. 4.5 / 4.7 / 4.8: MVDeepMDP variants (the gPoE / none / independent member is results-ch4-mvdeepmdp),
 # each evaluated zero-shot on Table 4.2 (transferability); 3 seeds for the fusions, CH4_VARIANT_SEEDS (2) else.
 CH4_VARIANT_SEEDS ?= 0 1

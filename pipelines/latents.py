@@ -66,6 +66,13 @@ def load_latent_policy(cfg, checkpoint) -> tuple[nn.Module, str]:
     return policy, key
 
 
+def run_label(cfg) -> str:
+    """A run's panel label: MVDeepMDP runs by their fusion (Fig. 4.6 compares fusions), others by their pipeline
+    (every config carries a `fusion` group, which only MVDeepMDP reads)."""
+    mvdeepmdp = str(cfg.pipeline.entry).rsplit(".", 1)[0] == "peginsert.pipelines.mvdeepmdp"
+    return str(cfg.fusion.name if mvdeepmdp else cfg.pipeline.name)
+
+
 def collect_latents(run: str | Path, parts: Sequence[str] = DEFAULT_PARTS, *, episodes: int = 3,
                     max_steps: int | None = None, test_case: int = 1, seed: int = 0) -> dict[str, np.ndarray]:
     """Roll out the run's deterministic policy on every part; returns the arrays of the module doc."""

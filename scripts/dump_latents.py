@@ -29,6 +29,7 @@ from peginsert.pipelines.latents import (  # noqa: E402
     load_latents,
     part_separation,
     plot_tsne,
+    run_label,
     save_latents,
 )
 
@@ -40,8 +41,7 @@ def _label(source: str) -> str:
         path = Path(source)
         label = path.stem.removeprefix("latents_")
         return f"{label} ({path.parent.parent.name})" if path.parent.name == "latents" else label
-    cfg = load_run_config(source)[0]
-    return str((cfg.get("fusion") or {}).get("name") or cfg.pipeline.name)
+    return run_label(load_run_config(source)[0])
 
 
 def main(argv=None) -> dict:

@@ -1,6 +1,7 @@
 """`collector=ray`: Ape-X collection with TorchRL's RayCollector on a local Ray cluster (2 CPUs).
 
-In-process tests share one `ray.init(num_cpus=2)` (the pipeline then joins it instead of starting its own):
+In-process tests share one local Ray cluster of two nodes, a head without CPUs and a node with 2 (the pipeline
+joins it instead of starting its own; the training run joins it by `collector.address`):
 the learner's weights reach the remote actors (the actor whose rollout the learner consumed gets them
 before its next rollout, the others keep collecting), a short `sac_state` training run, and an actor that
 dies mid-run ends the run at once with every actor released. One subprocess test runs `scripts/train.py`
@@ -29,6 +30,9 @@ ray = pytest.importorskip("ray", reason="collector=ray needs the `ray` package: 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = str(ROOT / "configs")
 NUM_CPUS = 2
+# A run that starts its own Ray instance: GCS, raylet and one process per actor, each importing torch, before the
+# first rollout; on a loaded 2-core machine (make test runs two test files side by side) that takes minutes.
+RAY_START_TIMEOUT_S = 3 * START_TIMEOUT_S
 TINY = ["pipeline=sac_state", "collector=ray", "collector.num_actors=2", "progress=false", "eval.trials=0",
         "report.baselines_dir=null", "logger.backends=[csv]", "model.hidden=[32,32]", "buffer.batch_size=32",
         "train.learning_starts=100", "collector.init_random_frames=100", "train.updates_per_batch=1",
@@ -37,11 +41,21 @@ TINY = ["pipeline=sac_state", "collector=ray", "collector.num_actors=2", "progre
 
 @pytest.fixture(scope="module")
 def ray_cluster():
+    """Two Ray nodes on this machine, as `ray start --head --num-cpus=0` and `ray start --address=HEAD
+    --num-cpus=2` on two machines would make them: the head (where the learner runs) has no CPU for actors,
+    so every actor is placed on the other node's raylet, as on a cluster."""
+    from ray.cluster_utils import Cluster
+
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     os.environ.setdefault("MUJOCO_GL", "egl")
-    ray.init(num_cpus=NUM_CPUS, include_dashboard=False)
-    yield
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0})
+    cluster.add_node(num_cpus=NUM_CPUS)
+    cluster.wait_for_nodes()
+    ray.init(address=cluster.address)
+    assert sorted(node["Resources"].get("CPU", 0.0) for node in ray.nodes() if node["Alive"]) == [0.0, NUM_CPUS]
+    yield cluster
     ray.shutdown()
+    cluster.shutdown()
 
 
 def tiny_cfg(*overrides):
@@ -138,8 +152,14 @@ def test_learner_weights_reach_the_remote_actors(ray_cluster, tmp_path):
 
 
 def test_sac_state_trains_with_ray_actors(ray_cluster, tmp_path):
-    cfg = tiny_cfg("train.total_env_steps=300")
-    summary = train(cfg, tmp_path)
+    # joined through collector.address, as the learner joins a cluster of several machines
+    cfg = tiny_cfg("train.total_env_steps=300", f"collector.address='{ray_cluster.address}'")
+    ray.shutdown()  # this process leaves the cluster (its nodes keep running); the run joins it by address
+    try:
+        summary = train(cfg, tmp_path)
+        assert not ray.is_initialized(), "the run did not leave the cluster it joined"
+    finally:
+        ray.init(address=ray_cluster.address)
     assert summary["env_steps"] >= 300 and summary["updates"] == (summary["env_steps"] - 100) / 10 + 1
     assert summary["episodes"] >= 1
     history = json.loads((tmp_path / "history.json").read_text())
@@ -184,10 +204,10 @@ def test_sigterm_with_ray_actors_saves_exits_143_and_leaves_no_process(tmp_path)
     ckpt = run_dir / "checkpoints" / "last.pt"
     with running([TRAIN, *TINY, "train.total_env_steps=100000", f"hydra.run.dir={run_dir}"],
                  tmp_path / "out.log") as run:
-        deadline = time.time() + START_TIMEOUT_S
+        deadline = time.time() + RAY_START_TIMEOUT_S
         while not (ckpt.exists() and counters(ckpt)["env_steps"] >= 200):
             assert run.proc.poll() is None, run.output()[-3000:]
-            assert time.time() < deadline, f"no checkpoint past env step 200 in {START_TIMEOUT_S} s"
+            assert time.time() < deadline, f"no checkpoint past env step 200 in {RAY_START_TIMEOUT_S} s"
             time.sleep(0.2)
         names = {Path(f"/proc/{pid}/comm").read_text().strip() for pid in session_members(run.pgid)
                  if Path(f"/proc/{pid}/comm").exists()}

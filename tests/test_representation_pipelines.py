@@ -56,9 +56,11 @@ def test_cpu_preset_trains_evaluates_and_resumes(tmp_path, method):
         loop.resume(tmp_path / "run" / "checkpoints" / "last.pt")
         assert loop.updater.num_updates == 11
     if method == "deepmdp":  # the latent Fig. 4.6 embeds: the projection layer's tanh output, one per step
-        from peginsert.pipelines.latents import collect_latents
+        from peginsert.pipelines.latents import collect_latents, run_label
+        from peginsert.pipelines.transfer import load_run_config
 
         data = collect_latents(tmp_path / "run", ["part1", "part2"], episodes=1, max_steps=3)
         latent_dim = int(config(*overrides).model.latent_dim)
         assert data["latent"].shape == (6, latent_dim) and list(data["part"]) == ["part1"] * 3 + ["part2"] * 3
         assert np.abs(data["latent"]).max() <= 1.0 and np.ptp(data["latent"], axis=0).max() > 0
+        assert run_label(load_run_config(tmp_path / "run")[0]) == "deepmdp_cpu"  # not the unused fusion group's
