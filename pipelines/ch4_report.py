@@ -15,6 +15,7 @@ below, otherwise *unresolved* (*consistent* for a ">=" claim).
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -29,7 +30,8 @@ from peginsert.pipelines.evaluation import load_rows
 from peginsert.pipelines.rliable_stats import aggregate, improvement, score_matrices
 from peginsert.pipelines.transfer import SCENARIOS, THESIS_TABLES
 
-__all__ = ["EXPERIMENTS", "TIERS", "load_adaptation", "load_method_runs", "load_separation", "ranking_verdicts", "scenario_table", "write_report"]
+__all__ = ["BUDGET_RUNS", "EXPERIMENTS", "TIERS", "load_adaptation", "load_histories", "load_method_runs",
+           "load_separation", "ranking_verdicts", "scenario_table", "success_at_updates", "write_report"]
 
 #: thesis label -> results folder of its chapter-4 experiment (made by `make results-ch4-<label lowercased>`)
 EXPERIMENTS: dict[str, str] = {
@@ -225,6 +227,55 @@ def _adaptation_section(adaptation: Mapping[str, Mapping[str, dict]], out_dir: P
     return lines + ["", "![adaptation](adaptation.png)", ""]
 
 
+#: runs shown beside the methods in the training-budget table: the chapter-3 SAC seeds (this cell, SAC's
+#: protocol) and the probes of the 20k-step shortfall (`make results-ch4-protocol-probe`, `-update-probe`)
+BUDGET_RUNS: dict[str, str] = {
+    "SAC, chapter-3 runs": "sac_cpu_realistic",
+    "MVDeepMDP, trained at 2 mm / 3 deg": "mvdeepmdp_cpu_realistic_l2mm_3deg",
+    "MVDeepMDP, 3 updates per rollout": "mvdeepmdp_cpu_realistic_3updates",
+}
+#: learner updates at which the budget table reads each run's rolling training success
+BUDGET_UPDATES = (1000, 2000, 4000, 6000)
+
+
+def load_histories(results_root: str | Path, experiment: str) -> dict[str, list[dict[str, float]]]:
+    """``{seed folder: [{env_steps, updates, success}, ...]}`` from each run's ``history.csv`` (the learning curve
+    `run_experiment.py` keeps), rows without a rolling success left out."""
+    out = {}
+    for path in sorted((Path(results_root) / experiment).glob("seed*/history.csv")):
+        with path.open(newline="") as f:
+            rows = [{"env_steps": float(r["env_steps"]), "updates": float(r["updates"]),
+                     "success": float(r["train/success_rate"])} for r in csv.DictReader(f)
+                    if r.get("train/success_rate") not in (None, "")]
+        if rows:
+            out[path.parent.name] = rows
+    return out
+
+
+def success_at_updates(history: Sequence[Mapping[str, float]], updates: float) -> tuple[float, float] | None:
+    """(rolling training success, env steps) at the first log row with at least `updates` learner updates."""
+    return next(((r["success"], r["env_steps"]) for r in history if r["updates"] >= updates), None)
+
+
+def _budget_section(histories: Mapping[str, Mapping[str, list[dict]]]) -> list[str]:
+    lines = ["## Training budget: rolling training success against learner updates", "",
+             "Each run's rolling success (last 50 episodes, training env) at the first log row with at least that "
+             "many learner updates, with the env steps it had collected by then; then where it ended. Methods "
+             "that learn per update alike but update at different rates separate here.", "",
+             "| Run | seed | " + " | ".join(f"{u} updates" for u in BUDGET_UPDATES) + " | end: env steps, updates, success |",
+             "|---" * (len(BUDGET_UPDATES) + 3) + "|"]
+    for label, by_seed in histories.items():
+        for seed, history in by_seed.items():
+            cells = [(f"{100 * v[0]:.0f} % ({v[1] / 1000:.1f}k)" if (v := success_at_updates(history, u)) else "-")
+                     for u in BUDGET_UPDATES]
+            end = history[-1]
+            lines.append(f"| {label} | {seed} | " + " | ".join(cells) +
+                         f" | {end['env_steps'] / 1000:.1f}k, {end['updates']:.0f}, {100 * end['success']:.0f} % |")
+    if not histories:
+        lines.append("| (no run has a history.csv yet) |" + " |" * (len(BUDGET_UPDATES) + 2))
+    return lines + [""]
+
+
 def load_separation(results_root: str | Path, experiment: str) -> dict[str, float]:
     """``{seed folder: part silhouette of its latents}`` (``latents/separation.csv``, scripts/dump_latents.py)."""
     import csv
@@ -311,6 +362,11 @@ def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2
         lines.append("")
     else:
         lines += ["No run has both transfer scenarios yet.", ""]
+    histories = {label: h for label, e in {**experiments, **BUDGET_RUNS}.items()
+                 if (h := load_histories(results_root, e))}
+    summary["budget"] = {label: {seed: {str(u): success_at_updates(h, u) for u in BUDGET_UPDATES}
+                                 for seed, h in by_seed.items()} for label, by_seed in histories.items()}
+    lines += _budget_section(histories)
     adaptation = {m: a for m, e in experiments.items() if (a := load_adaptation(results_root, e))}
     summary["adaptation"] = adaptation
     lines += _adaptation_section(adaptation, out_dir)

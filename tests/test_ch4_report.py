@@ -10,7 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from peginsert.pipelines.ch4_report import EXPERIMENTS, ranking_verdicts, scenario_table, write_report
+from peginsert.pipelines.ch4_report import (
+    BUDGET_RUNS,
+    EXPERIMENTS,
+    ranking_verdicts,
+    scenario_table,
+    write_report,
+)
 from peginsert.pipelines.evaluation import write_csv
 from peginsert.pipelines.transfer import SCENARIOS, THESIS_TABLES
 
@@ -54,6 +60,14 @@ def report(tmp_path_factory):
             (root / experiment / f"seed{seed}" / "latents").mkdir(parents=True, exist_ok=True)
             (root / experiment / f"seed{seed}" / "latents" / "separation.csv").write_text(
                 f"label,source,latents,dims,parts,silhouette\nx,run,140,50,7,{value}\n")
+    # learning curves: DrQ seed0 updates 0.2 per env step; the chapter-3 SAC run 0.3 (as history.csv holds them)
+    curves = {EXPERIMENTS["DrQ"]: [(5000, 1000, 0.1), (10000, 2000, 0.2), (20000, 3900, 0.3)],
+              BUDGET_RUNS["SAC, chapter-3 runs"]: [(500, 0, ""), (4000, 1000, 0.1), (7000, 2000, 0.16),
+                                                  (14000, 4100, 0.8), (20000, 6000, 1.0)]}
+    for experiment, rows in curves.items():
+        (root / experiment / "seed0").mkdir(parents=True, exist_ok=True)
+        (root / experiment / "seed0" / "history.csv").write_text(
+            "env_steps,loss/alpha,train/success_rate,updates\n" + "".join(f"{e},0.1,{r},{u}\n" for e, u, r in rows))
     out = root / "chapter4"
     summary = write_report(root, out, reps=100)
     return root, out, summary
@@ -136,3 +150,11 @@ def test_latents_section_checks_the_thesis_reading_on_the_silhouette(report):
     assert summary["latent_separation"] == {"MVDeepMDP": {"seed0": 0.05, "seed1": 0.15}, "DrQ": {"seed0": 0.4}}
     assert "| MVDeepMDP | 2 | 0.10 [0.05-0.15] |" in text and "| DrQ | 1 | 0.40 |" in text
     assert "Lowest mean silhouette: MVDeepMDP (0.10); the thesis' reading holds." in text
+
+
+def test_budget_table_reads_success_at_matched_update_counts(report):
+    _, out, summary = report
+    md = (out / "report.md").read_text()
+    assert "| DrQ | seed0 | 10 % (5.0k) | 20 % (10.0k) | - | - | 20.0k, 3900, 30 % |" in md
+    assert "| SAC, chapter-3 runs | seed0 | 10 % (4.0k) | 16 % (7.0k) | 80 % (14.0k) | 100 % (20.0k) | 20.0k, 6000, 100 % |" in md
+    assert summary["budget"]["DrQ"]["seed0"]["4000"] is None and "MVDeepMDP" not in summary["budget"]
