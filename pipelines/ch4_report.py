@@ -278,7 +278,6 @@ def _budget_section(histories: Mapping[str, Mapping[str, list[dict]]]) -> list[s
 
 def load_separation(results_root: str | Path, experiment: str) -> dict[str, float]:
     """``{seed folder: part silhouette of its latents}`` (``latents/separation.csv``, scripts/dump_latents.py)."""
-    import csv
 
     out = {}
     for path in sorted((Path(results_root) / experiment).glob("seed*/latents/separation.csv")):

@@ -57,8 +57,12 @@ LATENT_POLICIES: dict[str, Callable] = {
 }
 
 
+def _pipeline_module(cfg) -> str:
+    return str(cfg.pipeline.entry).rsplit(".", 1)[0]
+
+
 def load_latent_policy(cfg, checkpoint) -> tuple[nn.Module, str]:
-    module = str(cfg.pipeline.entry).rsplit(".", 1)[0]
+    module = _pipeline_module(cfg)
     if module not in LATENT_POLICIES:
         raise ValueError(f"no latent reader for pipeline {cfg.pipeline.entry!r}; known: {sorted(LATENT_POLICIES)}")
     policy, key = LATENT_POLICIES[module](cfg, Path(checkpoint))
@@ -69,7 +73,7 @@ def load_latent_policy(cfg, checkpoint) -> tuple[nn.Module, str]:
 def run_label(cfg) -> str:
     """A run's panel label: MVDeepMDP runs by their fusion (Fig. 4.6 compares fusions), others by their pipeline
     (every config carries a `fusion` group, which only MVDeepMDP reads)."""
-    mvdeepmdp = str(cfg.pipeline.entry).rsplit(".", 1)[0] == "peginsert.pipelines.mvdeepmdp"
+    mvdeepmdp = _pipeline_module(cfg) == "peginsert.pipelines.mvdeepmdp"
     return str(cfg.fusion.name if mvdeepmdp else cfg.pipeline.name)
 
 
