@@ -66,7 +66,10 @@ def ray_init_config(address: str | None = None, num_cpus: int | None = None) -> 
         raise ValueError(f"collector.address={address!r} is a Ray Client address; the actors connect back to the "
                          "learner for the weights (torch.distributed), so run the learner on a cluster node and "
                          "use 'auto' or the head's HOST:PORT")
-    config: dict[str, Any] = {"address": address, "include_dashboard": False, "log_to_driver": True}
+    # Ray's own default (address None) joins the latest cluster started on this machine, if any
+    # (/tmp/ray/ray_current_cluster): a stray cluster would silently host the actors. "local" always starts one.
+    config: dict[str, Any] = {"address": "local" if address is None else address, "include_dashboard": False,
+                              "log_to_driver": True}
     if num_cpus is not None:
         config["num_cpus"] = int(num_cpus)
     return config

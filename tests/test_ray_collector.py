@@ -76,7 +76,7 @@ def same(a: dict, b: dict) -> bool:
 
 
 def test_ray_options_are_checked():
-    assert ray_init_config() == {"address": None, "include_dashboard": False, "log_to_driver": True}
+    assert ray_init_config() == {"address": "local", "include_dashboard": False, "log_to_driver": True}
     assert ray_init_config("auto")["address"] == "auto"
     with pytest.raises(ValueError, match=r"collector.num_cpus=2 .* collector.address='auto'"):
         ray_init_config("auto", 2)
