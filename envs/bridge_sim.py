@@ -124,6 +124,7 @@ class SimCell:
         self.gripper, self.holding, self.placed = "open", False, False
         self.frame, self.ready = "grasp", False  # ready: execute_action allowed (after a target trajectory)
         self.counts = {"actions": 0, "trajectories": 0, "gripper": 0, "rejected": 0, "unstable": 0}
+        self.closed = False
         self.out_of_bounds: list[str] = []  # executed motions that ended outside the limits (must stay empty)
         with self.physics.reset_context():
             self._teleport("grasp", np.array([0.0, 0.0, self.limits.transit_clearance_mm, 0.0, 0.0, 0.0]))
@@ -330,11 +331,16 @@ class SimCell:
         return reply
 
     def close(self) -> None:
-        """Free the simulator (and its GL context: call on the thread that rendered)."""
-        self._env.close()
+        """Free the simulator and its GL context (call on the thread that rendered: a context freed by the
+        garbage collector on another thread cannot be made current there). The cell refuses calls after."""
+        if not self.closed:
+            self.physics.free()  # dm_control's Environment.close() frees nothing; Physics.free() does
+            self.closed = True
 
     def call(self, method: str, params: tuple) -> Any:
         """Dispatch one of the four calls with its positional parameters (arity checked here)."""
+        if self.closed:
+            raise RuntimeError(f"{method}: the simulated cell is closed")
         arity = {"execute_trajectory": (2, 3), "execute_action": (1, 1), "get_observation": (1, 1),
                  "command_gripper": (1, 2)}[method]
         if not arity[0] <= len(params) <= arity[1]:

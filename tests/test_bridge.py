@@ -6,6 +6,7 @@ resumes against a restarted one."""
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
 import signal
 import socket
@@ -85,6 +86,19 @@ def test_bridge_episodes_equal_in_process_bitwise():
                     break
         remote.close()
         assert cell.counts["actions"] > 20 and cell.out_of_bounds == []
+    # the server closed the cell on the thread that rendered: its GL context is freed there, not later by the
+    # garbage collector on this thread (where it cannot be made current: an "exception ignored" at teardown)
+    assert cell.closed and cell.physics._contexts is None
+    with pytest.raises(RuntimeError, match="get_observation: the simulated cell is closed"):
+        cell.call("get_observation", ({},))
+    unraisable = []
+    hook, sys.unraisablehook = sys.unraisablehook, unraisable.append
+    try:
+        del cell, server
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
+    assert unraisable == []
 
 
 def test_an_unstable_cell_ends_the_episode_with_the_flag_as_in_process():
