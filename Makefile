@@ -57,7 +57,8 @@ CPU_SEED_JOBS ?= 3
 BASELINE_METHODS := straight_down random_search spiral_search pose_servo
 .PHONY: results-baselines-thesis results-baselines-realistic results-sac-state-thesis results-sac-state-realistic \
 	results-sac-state-ray-thesis \
-	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-ch3-figures readme \
+	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-perception-probe \
+	results-ch3-figures readme \
 	results-mvdeepmdp-gpoe-thesis results-mvdeepmdp-moe-thesis results-mvdeepmdp-gpoe-stopgrad-thesis \
 	results-mvdeepmdp-gpoe-klbalance-thesis results-mvdeepmdp-moe-klbalance-thesis \
 	results-mvdeepmdp-gpoe-klbalance-fixedweights-thesis results-kl-balance-probe results-ch3-aggregate \
@@ -118,6 +119,10 @@ results-kl-balance-probe: setup
 		results/kl_balance_probe/kl$$a/; done
 results-camera-resolution: setup
 	$(PY) scripts/camera_resolution.py --out results/camera_resolution
+# Supervised probe of the realistic cell (issue 10's shortfall): can the camera CNN read the hidden offset, and
+# after how many updates? 3000 training-env frames, 4 regressors; about 60 min on one loaded core.
+results-perception-probe: setup
+	$(PY) scripts/perception_probe.py --eval-at 100 250 500 1000 1500 --threads 1 --out results/perception_probe --no-progress
 readme: setup
 	$(PY) scripts/readme_tables.py
 # Fig. 3.12 / 3.14 / 3.15 for one seed of each trained experiment (thesis: TC7 disturbance, z_init 40 mm).

@@ -1,0 +1,226 @@
+"""Can the cameras read what the pose hides? A supervised probe of the `realistic` cell.
+
+In `realistic` the observed `pose` is relative to the *programmed* target, while insertion needs the tool's
+pose relative to the *real* board, which differs by the hidden placement error (U(-2, 2) mm, U(-3, 3) deg).
+Only the cameras can show that offset. This module measures, without RL, how well and after how many
+gradient steps the representation learners' own camera encoder (the `mvdeepmdp_cpu` CNN, Adam 3e-4, batch
+128) regresses the real offset (x, y, yaw) from training-distribution frames:
+
+* `collect`: episodes of the training env (reset at the training disturbance, then random actions), one
+  sample per agent step: both cameras, the observed pose, and the label `task.true_tool_pose` (simulation
+  only; never an observation);
+* `train_probe`: one regressor per input set (`pose`; `cameras`; `cameras+pose`; `cameras+pose` with DrQ's
+  random shift), held-out RMSE per label after each of `eval_at` updates; the split is by episode;
+* `run`: all of it into `probe.csv`, `summary.json` and `curve.png`.
+
+The reading: pose alone cannot beat the hidden error's own spread (the pose floor, e / sqrt(3): 1.15 mm and
+1.73 deg for U(-2, 2) mm / U(-3, 3) deg); how far below it the camera probes get, and at which update count,
+bounds what an RL encoder, trained by a noisier signal, can know within the same number of updates. (Chance,
+the RMSE of predicting the mean, also holds the initial disturbance that the pose does show.)
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torch import nn
+
+__all__ = ["LABELS", "VARIANTS", "ProbeVariant", "collect", "train_probe", "run"]
+
+CAMERAS = ("camera_0", "camera_1")
+LABELS = ("x_mm", "y_mm", "yaw_deg")  # the tool relative to the real board: what the pose does not show
+
+
+@dataclass(frozen=True)
+class ProbeVariant:
+    name: str
+    cameras: bool
+    pose: bool
+    shift_pad: int = 0  # DrQ's random shift of both cameras on every training batch (0: none)
+
+
+VARIANTS = (ProbeVariant("pose", cameras=False, pose=True),
+            ProbeVariant("cameras", cameras=True, pose=False),
+            ProbeVariant("cameras+pose", cameras=True, pose=True),
+            ProbeVariant("cameras+pose+shift", cameras=True, pose=True, shift_pad=4))
+
+
+def collect(env_kwargs: Mapping[str, Any], episodes: int, steps: int, *, seed: int = 0,
+            progress: bool = False) -> dict[str, np.ndarray]:
+    """`episodes` episodes of `make_env(**env_kwargs)`, the reset and up to `steps` random-action steps each.
+
+    Returns arrays over samples: camera_0/1 uint8 [N, H, W, 3], pose float32 [N, 6], label float32 [N, 3]
+    (`LABELS`), episode int64 [N]."""
+    from tqdm import tqdm
+
+    from peginsert.envs import make_env
+
+    if episodes < 2 or steps < 0:
+        raise ValueError(f"need episodes >= 2 (a train and a test split) and steps >= 0, got {episodes}, {steps}")
+    env = make_env(seed=seed, **{**env_kwargs, "pixels": True})
+    rng = np.random.default_rng(seed)
+    low, high = env.action_spec.space.low.numpy(), env.action_spec.space.high.numpy()
+    rows: dict[str, list] = {k: [] for k in (*CAMERAS, "pose", "label", "episode")}
+
+    def record(td, episode):
+        true = env.task.true_tool_pose(env.physics)
+        rows["label"].append(np.array([true.position[0], true.position[1], true.rpy[2]], np.float32))
+        rows["pose"].append(td["pose"].numpy().copy())
+        for cam in CAMERAS:
+            rows[cam].append(td[cam].numpy().copy())
+        rows["episode"].append(episode)
+
+    try:
+        for episode in tqdm(range(episodes), desc="probe frames", disable=not progress):
+            td = env.reset()
+            record(td, episode)
+            for _ in range(steps):
+                td["action"] = torch.as_tensor(rng.uniform(low, high).astype(np.float32))
+                td = env.step(td)["next"]
+                if td["done"].item():
+                    break
+                record(td, episode)
+    finally:
+        env.close()
+    return {k: np.stack(v) for k, v in rows.items()}
+
+
+class _Regressor(nn.Module):
+    def __init__(self, encoder: nn.Module, hidden: int = 256):
+        super().__init__()
+        self.encoder = encoder
+        self.head = nn.Sequential(nn.Linear(encoder.out_features, hidden), nn.SiLU(), nn.Linear(hidden, len(LABELS)))
+
+    def forward(self, batch: TensorDict) -> torch.Tensor:
+        return self.head(self.encoder(*(batch[k] for k in self.encoder.in_keys)))
+
+
+def _observation_spec(data: Mapping[str, np.ndarray], keys: Sequence[str]):
+    from torchrl.data import Composite, Unbounded
+
+    return Composite({k: Unbounded(shape=data[k].shape[1:], dtype=torch.from_numpy(data[k][:1]).dtype)
+                      for k in keys})
+
+
+def train_probe(data: Mapping[str, np.ndarray], variant: ProbeVariant, *, eval_at: Sequence[int],
+                image_channels: Sequence[int] = (16, 32, 32, 32), batch_size: int = 128, lr: float = 3e-4,
+                test_fraction: float = 0.2, seed: int = 0) -> list[dict[str, float]]:
+    """Train `variant`'s regressor on the train episodes; held-out RMSE per label after each `eval_at` count.
+
+    Labels are standardised by the train split's mean and std for the loss (MSE); RMSE is in label units."""
+    from peginsert.components.augmentations import RandomShift
+    from peginsert.components.encoders import make_multimodal_encoder
+
+    eval_at = sorted(int(u) for u in eval_at)
+    if not eval_at or eval_at[0] < 1:
+        raise ValueError(f"eval_at must hold update counts >= 1, got {eval_at}")
+    torch.manual_seed(seed)
+    episodes = np.unique(data["episode"])
+    test_episodes = np.random.default_rng(seed).permutation(episodes)[:max(1, round(test_fraction * len(episodes)))]
+    test = np.isin(data["episode"], test_episodes)
+    keys = [*(CAMERAS if variant.cameras else ()), *(("pose",) if variant.pose else ())]
+    tensors = TensorDict({k: torch.from_numpy(data[k]) for k in (*keys, "label")}, batch_size=[len(test)])
+    train_td, test_td = tensors[torch.from_numpy(~test)], tensors[torch.from_numpy(test)]
+    mean, std = train_td["label"].mean(0), train_td["label"].std(0).clamp_min(1e-6)
+    encoder = make_multimodal_encoder(_observation_spec(data, keys), image_keys=CAMERAS if variant.cameras else (),
+                                      state_keys=("pose",) if variant.pose else (), image_channels=image_channels)
+    model = _Regressor(encoder)
+    optimizer = torch.optim.Adam(model.parameters(), lr=lr)
+    shift = RandomShift(variant.shift_pad, list(CAMERAS)) if variant.shift_pad and variant.cameras else None
+    generator = torch.Generator().manual_seed(seed)
+    rows, t0 = [], time.perf_counter()
+    for update in range(1, eval_at[-1] + 1):
+        batch = train_td[torch.randint(len(train_td), (batch_size,), generator=generator)]
+        if shift is not None:
+            batch = shift(batch)
+        loss = ((model(batch) - (batch["label"] - mean) / std) ** 2).mean()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        if update in eval_at:
+            with torch.no_grad():
+                pred = torch.cat([model(chunk) for chunk in test_td.split(256)]) * std + mean
+            rmse = ((pred - test_td["label"]) ** 2).mean(0).sqrt()
+            rows.append({"variant": variant.name, "updates": update, "train_loss": loss.item(),
+                         **{f"rmse_{k}": float(v) for k, v in zip(LABELS, rmse)},
+                         "seconds": round(time.perf_counter() - t0, 1)})
+    return rows
+
+
+def chance_rmse(data: Mapping[str, np.ndarray]) -> dict[str, float]:
+    """RMSE of predicting the mean label: the floor that carries no information about the sample."""
+    return {f"rmse_{k}": float(v) for k, v in zip(LABELS, data["label"].std(0))}
+
+
+def pose_floor(env_kwargs: Mapping[str, Any]) -> dict[str, float]:
+    """The hidden error's std, e / sqrt(3) for U(-e, e): what a regressor that sees only the pose is left with
+    (the error is drawn independently of the pose; its yaw also rotates the xy offset, a < 0.3 mm effect)."""
+    e_mm, e_deg = float(env_kwargs.get("target_error_mm", 0.0)), float(env_kwargs.get("target_error_deg", 0.0))
+    return {"rmse_x_mm": e_mm / np.sqrt(3), "rmse_y_mm": e_mm / np.sqrt(3), "rmse_yaw_deg": e_deg / np.sqrt(3)}
+
+
+def plot(rows: Sequence[Mapping[str, Any]], references: Mapping[str, Mapping[str, float]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for ax, (label, unit) in zip(axes, (("xy", "mm"), ("yaw_deg", "deg"))):
+        for name in dict.fromkeys(r["variant"] for r in rows):
+            mine = [r for r in rows if r["variant"] == name]
+            y = [np.hypot(r["rmse_x_mm"], r["rmse_y_mm"]) / np.sqrt(2) if label == "xy" else r["rmse_yaw_deg"]
+                 for r in mine]
+            ax.plot([r["updates"] for r in mine], y, marker="o", label=name)
+        for (name, ref), style in zip(references.items(), ("--", ":")):
+            level = (np.hypot(ref["rmse_x_mm"], ref["rmse_y_mm"]) / np.sqrt(2) if label == "xy"
+                     else ref["rmse_yaw_deg"])
+            ax.axhline(level, color="grey", ls=style, label=name)
+        ax.set(xscale="log", xlabel="supervised updates (batch 128)", ylabel=f"held-out RMSE ({unit})",
+               title=f"real offset {'x, y (per axis)' if label == 'xy' else 'yaw'}")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: int, eval_at: Sequence[int],
+        variants: Sequence[ProbeVariant] = VARIANTS, image_channels: Sequence[int] = (16, 32, 32, 32),
+        seed: int = 0, progress: bool = True) -> dict[str, Any]:
+    """Collect, train every variant, write probe.csv / summary.json / curve.png under `out_dir`."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    data = collect(env_kwargs, episodes, steps, seed=seed, progress=progress)
+    collect_s = time.perf_counter() - t0
+    rows = []
+    for variant in variants:
+        rows += train_probe(data, variant, eval_at=eval_at, image_channels=image_channels, seed=seed)
+        last = rows[-1]
+        print(f"# {variant.name}: after {last['updates']} updates RMSE x {last['rmse_x_mm']:.2f} mm, "
+              f"y {last['rmse_y_mm']:.2f} mm, yaw {last['rmse_yaw_deg']:.2f} deg ({last['seconds']} s)", flush=True)
+    with (out_dir / "probe.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    chance, floor = chance_rmse(data), pose_floor(env_kwargs)
+    plot(rows, {"chance (predict the mean)": chance, "pose floor (hidden error std)": floor}, out_dir / "curve.png")
+    summary = {"samples": int(len(data["label"])), "episodes": int(episodes), "steps_per_episode": int(steps),
+               "seed": int(seed), "image_channels": list(image_channels), "env": dict(env_kwargs),
+               "variants": [asdict(v) for v in variants], "chance": chance,
+               "pose_floor": floor,
+               "final": {r["variant"]: {k: r[k] for k in r if k.startswith("rmse_")}
+                         for r in rows if r["updates"] == max(eval_at)},
+               "collect_s": round(collect_s, 1), "total_s": round(time.perf_counter() - t0, 1)}
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary

@@ -1,0 +1,61 @@
+"""Supervised probe: how well, and after how many updates, the cameras read the offset the pose hides.
+
+    python scripts/perception_probe.py                          # realistic cell, ch4 training env -> results/perception_probe/
+    python scripts/perception_probe.py --episodes 40 --steps 2 --eval-at 10 50 --out /tmp/probe   # a quick look
+    python scripts/perception_probe.py -- env.l_xy_mm=2.0 env.l_psi_deg=3.0                         # another training env
+
+The env is the training env of `scripts/train.py pipeline=mvdeepmdp_cpu uncertainty=realistic` plus the hydra
+overrides after `--` (so the frames come from the training distribution the RL runs see). The encoder is that
+preset's camera CNN (`model.image_channels`). Writes probe.csv (variant, updates, held-out RMSE of the real
+x, y, yaw offset), summary.json (with two references: the pose floor, the hidden error's std, and chance, the RMSE of
+predicting the mean) and curve.png.
+Logic: peginsert/pipelines/perception_probe.py.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control is imported by the env
+
+from hydra import compose, initialize_config_dir  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
+
+from peginsert.pipelines.perception_probe import VARIANTS, run  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+BASE_OVERRIDES = ["pipeline=mvdeepmdp_cpu", "uncertainty=realistic"]
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--episodes", type=int, default=600, help="episodes of the training env (default 600)")
+    p.add_argument("--steps", type=int, default=4, help="random-action steps after each reset (default 4)")
+    p.add_argument("--eval-at", type=int, nargs="+", default=[125, 250, 500, 1000, 2000],
+                   help="update counts at which the held-out RMSE is measured")
+    p.add_argument("--variants", nargs="+", choices=[v.name for v in VARIANTS], default=[v.name for v in VARIANTS])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    p.add_argument("--out", default=str(ROOT / "results" / "perception_probe"))
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("overrides", nargs="*", help="hydra overrides of the training config (after --)")
+    args = p.parse_args(argv)
+    if args.threads is not None:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base=None):
+        cfg = compose(config_name="train", overrides=[*BASE_OVERRIDES, *args.overrides])
+    env_kwargs = OmegaConf.to_container(cfg.env, resolve=True)
+    summary = run(Path(args.out), env_kwargs, episodes=args.episodes, steps=args.steps, eval_at=args.eval_at,
+                  variants=[v for v in VARIANTS if v.name in args.variants],
+                  image_channels=list(cfg.model.image_channels), seed=args.seed, progress=not args.no_progress)
+    print(f"wrote {args.out}: {summary['samples']} samples; pose floor "
+          + ", ".join(f"{k.removeprefix('rmse_')} {v:.2f}" for k, v in summary["pose_floor"].items()))
+    return summary
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,74 @@
+"""The supervised perception probe (pipelines/perception_probe.py, scripts/perception_probe.py)."""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from peginsert.pipelines.perception_probe import LABELS, ProbeVariant, collect, pose_floor, train_probe
+
+ROOT = Path(__file__).resolve().parents[1]
+NO_NOISE = dict(pose_noise_mm=0.0, pose_noise_deg=0.0, wrench_noise_n=0.0, wrench_noise_nmm=0.0)
+
+
+def test_labels_are_the_tool_pose_relative_to_the_real_board():
+    kw = dict(pixels=True, image_size=32, l_xy_mm=5.0, l_psi_deg=15.0, **NO_NOISE)
+    exact = collect(dict(kw, target_error_mm=0.0, target_error_deg=0.0), episodes=2, steps=2)
+    assert exact["camera_0"].shape[1:] == (32, 32, 3) and exact["camera_0"].dtype == np.uint8
+    assert exact["label"].shape == (len(exact["pose"]), len(LABELS)) and len(exact["pose"]) >= 4
+    # no placement error: the real board is the programmed target, so the label is the observed pose
+    np.testing.assert_allclose(exact["label"], exact["pose"][:, [0, 1, 5]], atol=1e-4)
+
+    hidden = collect(dict(kw, target_error_mm=2.0, target_error_deg=3.0), episodes=3, steps=2)
+    yaw_error = hidden["label"][:, 2] - hidden["pose"][:, 5]  # the episode's hidden yaw error
+    for episode in np.unique(hidden["episode"]):
+        mine = yaw_error[hidden["episode"] == episode]
+        np.testing.assert_allclose(mine, mine[0], atol=1e-3)  # one draw per episode
+    assert np.all(np.abs(yaw_error) <= 3.0 + 1e-4) and np.abs(yaw_error).max() > 0.05
+    assert np.abs(hidden["label"][:, :2] - hidden["pose"][:, :2]).max() > 0.05
+
+
+def synthetic(n=600, episodes=60, seed=0):
+    rng = np.random.default_rng(seed)
+    pose = rng.normal(size=(n, 6)).astype(np.float32)
+    return {"pose": pose, "label": (pose[:, [0, 1, 5]] * [1.0, 2.0, 3.0]).astype(np.float32),
+            "camera_0": rng.integers(0, 256, (n, 16, 16, 3), dtype=np.uint8),
+            "camera_1": rng.integers(0, 256, (n, 16, 16, 3), dtype=np.uint8),
+            "episode": np.repeat(np.arange(episodes), n // episodes)}
+
+
+def test_the_probe_learns_what_its_inputs_hold_and_nothing_else():
+    data = synthetic()
+    chance = data["label"].std(0)
+    pose = train_probe(data, ProbeVariant("pose", cameras=False, pose=True), eval_at=[10, 400])
+    assert [r["updates"] for r in pose] == [10, 400] and all(r["variant"] == "pose" for r in pose)
+    final = np.array([pose[-1][f"rmse_{k}"] for k in LABELS])
+    assert np.all(final < 0.25 * chance), (final, chance)  # the label is a linear function of the pose
+    noise = train_probe(data, ProbeVariant("cameras", cameras=True, pose=False), eval_at=[100],
+                        image_channels=(8, 8, 8, 8))
+    held_out = np.array([noise[-1][f"rmse_{k}"] for k in LABELS])
+    assert np.all(held_out > 0.8 * chance), (held_out, chance)  # random frames: no better than the mean
+
+
+def test_pose_floor_is_the_hidden_errors_std():
+    floor = pose_floor({"target_error_mm": 2.0, "target_error_deg": 3.0})
+    draws = np.random.default_rng(0).uniform(-2.0, 2.0, 200_000)
+    assert floor["rmse_x_mm"] == pytest.approx(draws.std(), rel=0.01) and floor["rmse_yaw_deg"] == pytest.approx(3 / 3**0.5)
+    with pytest.raises(ValueError, match=r"eval_at must hold update counts >= 1, got \[0\]"):
+        train_probe(synthetic(), ProbeVariant("pose", cameras=False, pose=True), eval_at=[0])
+
+
+def test_script_writes_the_probe_files(tmp_path, monkeypatch):
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import perception_probe
+
+    summary = perception_probe.main(["--episodes", "4", "--steps", "1", "--eval-at", "1", "3", "--variants", "pose",
+                                     "cameras+pose+shift", "--out", str(tmp_path), "--no-progress",
+                                     "env.image_size=32"])
+    rows = (tmp_path / "probe.csv").read_text().splitlines()
+    assert rows[0].split(",")[:3] == ["variant", "updates", "train_loss"] and len(rows) == 1 + 2 * 2
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved == json.loads(json.dumps(summary)) and saved["env"]["target_error_mm"] == 2.0
+    assert set(saved["final"]) == {"pose", "cameras+pose+shift"} and (tmp_path / "curve.png").stat().st_size > 10_000
