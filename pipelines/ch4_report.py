@@ -276,6 +276,30 @@ def _budget_section(histories: Mapping[str, Mapping[str, list[dict]]]) -> list[s
     return lines + [""]
 
 
+def _probe_section(results_root: str | Path) -> list[str]:
+    """The supervised perception probe (`make results-perception-probe`) beside the budget: what the camera CNN
+    reads of the hidden offset at each update count, when trained on it directly."""
+    folder = Path(results_root) / "perception_probe"
+    lines = ["## Perception probe: the hidden offset read by the camera CNN, supervised", ""]
+    if not (folder / "probe.csv").exists():
+        return lines + ["Not run yet (`make results-perception-probe`).", ""]
+    with (folder / "probe.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    floor = json.loads((folder / "summary.json").read_text())["pose_floor"]
+    updates = sorted({int(r["updates"]) for r in rows})
+    lines += ["Held-out RMSE of the tool's offset from the *real* board (x, y per axis in mm / yaw in deg) after that "
+              "many supervised updates (Adam 3e-4, batch 128) on training-env frames. Pose floor: the hidden "
+              f"error's std ({floor['rmse_x_mm']:.2f} mm / {floor['rmse_yaw_deg']:.2f} deg), all that the pose "
+              "alone allows.", "",
+              "| Inputs | " + " | ".join(f"{u} updates" for u in updates) + " |", "|---" * (len(updates) + 1) + "|"]
+    for variant in dict.fromkeys(r["variant"] for r in rows):
+        by_updates = {int(r["updates"]): r for r in rows if r["variant"] == variant}
+        lines.append(f"| {variant} | " + " | ".join(
+            f"{math.hypot(float(r['rmse_x_mm']), float(r['rmse_y_mm'])) / math.sqrt(2):.2f} / "
+            f"{float(r['rmse_yaw_deg']):.2f}" if (r := by_updates.get(u)) else "-" for u in updates) + " |")
+    return lines + ["", "![probe](../perception_probe/curve.png)", ""]
+
+
 def load_separation(results_root: str | Path, experiment: str) -> dict[str, float]:
     """``{seed folder: part silhouette of its latents}`` (``latents/separation.csv``, scripts/dump_latents.py)."""
 
@@ -365,7 +389,7 @@ def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2
                  if (h := load_histories(results_root, e))}
     summary["budget"] = {label: {seed: {str(u): success_at_updates(h, u) for u in BUDGET_UPDATES}
                                  for seed, h in by_seed.items()} for label, by_seed in histories.items()}
-    lines += _budget_section(histories)
+    lines += _budget_section(histories) + _probe_section(results_root)
     adaptation = {m: a for m, e in experiments.items() if (a := load_adaptation(results_root, e))}
     summary["adaptation"] = adaptation
     lines += _adaptation_section(adaptation, out_dir)

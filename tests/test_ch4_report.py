@@ -68,6 +68,13 @@ def report(tmp_path_factory):
         (root / experiment / "seed0").mkdir(parents=True, exist_ok=True)
         (root / experiment / "seed0" / "history.csv").write_text(
             "env_steps,loss/alpha,train/success_rate,updates\n" + "".join(f"{e},0.1,{r},{u}\n" for e, u, r in rows))
+    probe = root / "perception_probe"
+    probe.mkdir()
+    (probe / "probe.csv").write_text("variant,updates,train_loss,rmse_x_mm,rmse_y_mm,rmse_yaw_deg,seconds\n"
+                                     "pose,100,1.0,1.2,1.1,2.0,0.5\npose,500,0.9,1.1,1.2,1.9,2.0\n"
+                                     "cameras,100,0.5,0.3,0.4,1.5,30\n")
+    (probe / "summary.json").write_text(json.dumps({"pose_floor": {"rmse_x_mm": 1.1547, "rmse_y_mm": 1.1547,
+                                                                   "rmse_yaw_deg": 1.7321}}))
     out = root / "chapter4"
     summary = write_report(root, out, reps=100)
     return root, out, summary
@@ -150,6 +157,15 @@ def test_latents_section_checks_the_thesis_reading_on_the_silhouette(report):
     assert summary["latent_separation"] == {"MVDeepMDP": {"seed0": 0.05, "seed1": 0.15}, "DrQ": {"seed0": 0.4}}
     assert "| MVDeepMDP | 2 | 0.10 [0.05-0.15] |" in text and "| DrQ | 1 | 0.40 |" in text
     assert "Lowest mean silhouette: MVDeepMDP (0.10); the thesis' reading holds." in text
+
+
+def test_probe_table_gives_per_axis_xy_and_yaw_rmse_against_the_pose_floor(report, tmp_path):
+    md = (report[1] / "report.md").read_text()
+    assert "error's std (1.15 mm / 1.73 deg)" in md and "| Inputs | 100 updates | 500 updates |" in md
+    assert "| pose | 1.15 / 2.00 | 1.15 / 1.90 |" in md  # sqrt((1.2² + 1.1²) / 2) = 1.15
+    assert "| cameras | 0.35 / 1.50 | - |" in md  # sqrt((0.3² + 0.4²) / 2) = 0.354
+    write_report(tmp_path, tmp_path / "chapter4", reps=10)
+    assert "Not run yet (`make results-perception-probe`)." in (tmp_path / "chapter4" / "report.md").read_text()
 
 
 def test_budget_table_reads_success_at_matched_update_counts(report):
