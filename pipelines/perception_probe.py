@@ -11,7 +11,9 @@ gradient steps the representation learners' own camera encoder (the `mvdeepmdp_c
   only; never an observation);
 * `train_probe`: one regressor per input set (`pose`; `cameras`; `cameras+pose`; `cameras+pose` with DrQ's
   random shift), held-out RMSE per label after each of `eval_at` updates; the split is by episode;
-* `run`: all of it into `probe.csv`, `summary.json` and `curve.png`.
+* `train_frozen_probe`: the same head on the frozen camera encoders of a trained RL run (`camera_encoders_of`)
+  or of a freshly initialised copy: what that representation already holds of the offset;
+* `run`: all of it into `probe.csv`, `summary.json` and `curve.png` (frames cached by `load_or_collect`).
 
 The reading: pose alone cannot beat the hidden error's own spread (the pose floor, e / sqrt(3): 1.15 mm and
 1.73 deg for U(-2, 2) mm / U(-3, 3) deg); how far below it the camera probes get, and at which update count,
@@ -21,6 +23,7 @@ the RMSE of predicting the mean, also holds the initial disturbance that the pos
 
 from __future__ import annotations
 
+import copy
 import csv
 import json
 import time
@@ -34,7 +37,8 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-__all__ = ["LABELS", "VARIANTS", "ProbeVariant", "collect", "train_probe", "run"]
+__all__ = ["LABELS", "VARIANTS", "ProbeVariant", "camera_encoders_of", "collect", "fit", "frozen_features",
+           "load_or_collect", "pose_floor", "reinitialized", "run", "train_frozen_probe", "train_probe"]
 
 CAMERAS = ("camera_0", "camera_1")
 LABELS = ("x_mm", "y_mm", "yaw_deg")  # the tool relative to the real board: what the pose does not show
@@ -95,13 +99,15 @@ def collect(env_kwargs: Mapping[str, Any], episodes: int, steps: int, *, seed: i
 
 
 class _Regressor(nn.Module):
-    def __init__(self, encoder: nn.Module, hidden: int = 256):
+    """`encoder(*batch[in_keys])` -> 2-layer head -> the standardised labels."""
+
+    def __init__(self, encoder: nn.Module, in_keys: Sequence[str], in_features: int, hidden: int = 256):
         super().__init__()
-        self.encoder = encoder
-        self.head = nn.Sequential(nn.Linear(encoder.out_features, hidden), nn.SiLU(), nn.Linear(hidden, len(LABELS)))
+        self.encoder, self.in_keys = encoder, list(in_keys)
+        self.head = nn.Sequential(nn.Linear(in_features, hidden), nn.SiLU(), nn.Linear(hidden, len(LABELS)))
 
     def forward(self, batch: TensorDict) -> torch.Tensor:
-        return self.head(self.encoder(*(batch[k] for k in self.encoder.in_keys)))
+        return self.head(self.encoder(*(batch[k] for k in self.in_keys)))
 
 
 def _observation_spec(data: Mapping[str, np.ndarray], keys: Sequence[str]):
@@ -111,37 +117,31 @@ def _observation_spec(data: Mapping[str, np.ndarray], keys: Sequence[str]):
                       for k in keys})
 
 
-def train_probe(data: Mapping[str, np.ndarray], variant: ProbeVariant, *, eval_at: Sequence[int],
-                image_channels: Sequence[int] = (16, 32, 32, 32), batch_size: int = 128, lr: float = 3e-4,
-                test_fraction: float = 0.2, seed: int = 0) -> list[dict[str, float]]:
-    """Train `variant`'s regressor on the train episodes; held-out RMSE per label after each `eval_at` count.
-
-    Labels are standardised by the train split's mean and std for the loss (MSE); RMSE is in label units."""
-    from peginsert.components.augmentations import RandomShift
-    from peginsert.components.encoders import make_multimodal_encoder
-
+def _check_eval_at(eval_at: Sequence[int]) -> list[int]:
     eval_at = sorted(int(u) for u in eval_at)
     if not eval_at or eval_at[0] < 1:
         raise ValueError(f"eval_at must hold update counts >= 1, got {eval_at}")
-    torch.manual_seed(seed)
-    episodes = np.unique(data["episode"])
-    test_episodes = np.random.default_rng(seed).permutation(episodes)[:max(1, round(test_fraction * len(episodes)))]
-    test = np.isin(data["episode"], test_episodes)
-    keys = [*(CAMERAS if variant.cameras else ()), *(("pose",) if variant.pose else ())]
-    tensors = TensorDict({k: torch.from_numpy(data[k]) for k in (*keys, "label")}, batch_size=[len(test)])
-    train_td, test_td = tensors[torch.from_numpy(~test)], tensors[torch.from_numpy(test)]
+    return eval_at
+
+
+def fit(model: nn.Module, tensors: TensorDict, episode: np.ndarray, name: str, *, eval_at: Sequence[int],
+        augment: nn.Module | None = None, batch_size: int = 128, lr: float = 3e-4, test_fraction: float = 0.2,
+        seed: int = 0) -> list[dict[str, Any]]:
+    """Adam on the MSE of the standardised labels over the train episodes; held-out RMSE per label (in label
+    units) after each `eval_at` update count. The split is by episode (`test_fraction` of them held out)."""
+    eval_at = _check_eval_at(eval_at)
+    episodes = np.unique(episode)
+    held_out = np.random.default_rng(seed).permutation(episodes)[:max(1, round(test_fraction * len(episodes)))]
+    test = torch.from_numpy(np.isin(episode, held_out))
+    train_td, test_td = tensors[~test], tensors[test]
     mean, std = train_td["label"].mean(0), train_td["label"].std(0).clamp_min(1e-6)
-    encoder = make_multimodal_encoder(_observation_spec(data, keys), image_keys=CAMERAS if variant.cameras else (),
-                                      state_keys=("pose",) if variant.pose else (), image_channels=image_channels)
-    model = _Regressor(encoder)
-    optimizer = torch.optim.Adam(model.parameters(), lr=lr)
-    shift = RandomShift(variant.shift_pad, list(CAMERAS)) if variant.shift_pad and variant.cameras else None
+    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=lr)
     generator = torch.Generator().manual_seed(seed)
     rows, t0 = [], time.perf_counter()
     for update in range(1, eval_at[-1] + 1):
         batch = train_td[torch.randint(len(train_td), (batch_size,), generator=generator)]
-        if shift is not None:
-            batch = shift(batch)
+        if augment is not None:
+            batch = augment(batch)
         loss = ((model(batch) - (batch["label"] - mean) / std) ** 2).mean()
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -150,10 +150,77 @@ def train_probe(data: Mapping[str, np.ndarray], variant: ProbeVariant, *, eval_a
             with torch.no_grad():
                 pred = torch.cat([model(chunk) for chunk in test_td.split(256)]) * std + mean
             rmse = ((pred - test_td["label"]) ** 2).mean(0).sqrt()
-            rows.append({"variant": variant.name, "updates": update, "train_loss": loss.item(),
+            rows.append({"variant": name, "updates": update, "train_loss": loss.item(),
                          **{f"rmse_{k}": float(v) for k, v in zip(LABELS, rmse)},
                          "seconds": round(time.perf_counter() - t0, 1)})
     return rows
+
+
+def train_probe(data: Mapping[str, np.ndarray], variant: ProbeVariant, *, eval_at: Sequence[int],
+                image_channels: Sequence[int] = (16, 32, 32, 32), seed: int = 0, **fit_kwargs) -> list[dict]:
+    """`variant`'s regressor (a fresh encoder of its inputs, trained end to end) through `fit`."""
+    from peginsert.components.augmentations import RandomShift
+    from peginsert.components.encoders import make_multimodal_encoder
+
+    eval_at = _check_eval_at(eval_at)
+    torch.manual_seed(seed)
+    keys = [*(CAMERAS if variant.cameras else ()), *(("pose",) if variant.pose else ())]
+    tensors = TensorDict({k: torch.from_numpy(data[k]) for k in (*keys, "label")}, batch_size=[len(data["label"])])
+    encoder = make_multimodal_encoder(_observation_spec(data, keys), image_keys=CAMERAS if variant.cameras else (),
+                                      state_keys=("pose",) if variant.pose else (), image_channels=image_channels)
+    shift = RandomShift(variant.shift_pad, list(CAMERAS)) if variant.shift_pad and variant.cameras else None
+    return fit(_Regressor(encoder, keys, encoder.out_features), tensors, data["episode"], variant.name,
+               eval_at=eval_at, augment=shift, seed=seed, **fit_kwargs)
+
+
+def camera_encoders_of(run: str | Path) -> dict[str, nn.Module]:
+    """The camera encoders (`ModalityEncoder`, one per camera) of a trained run's checkpoint, any pipeline."""
+    from peginsert.components.encoders import ModalityEncoder
+    from peginsert.pipelines.latents import load_latent_policy
+    from peginsert.pipelines.transfer import load_run_config
+
+    cfg, checkpoint = load_run_config(run)
+    policy, _ = load_latent_policy(cfg, checkpoint)
+    found: dict[str, nn.Module] = {}
+    for module in policy.modules():
+        if isinstance(module, ModalityEncoder) and module.image and module.key in CAMERAS:
+            found.setdefault(module.key, module)
+    if set(found) != set(CAMERAS):
+        raise ValueError(f"{run}: the policy has camera encoders for {sorted(found)}, the probe needs {list(CAMERAS)}")
+    return found
+
+
+def frozen_features(data: Mapping[str, np.ndarray], encoders: Mapping[str, nn.Module]) -> torch.Tensor:
+    """Both cameras' embeddings (each encoder's trunk output, before any Gaussian head), concatenated [N, F]."""
+    parts = []
+    with torch.no_grad():
+        for cam in CAMERAS:
+            encoder = encoders[cam].eval()
+            out = [encoder(torch.from_numpy(chunk)) for chunk in np.array_split(data[cam], max(1, len(data[cam]) // 256))]
+            parts.append(torch.cat([o[-1] if isinstance(o, tuple) else o for o in out]))
+    return torch.cat(parts, dim=-1)
+
+
+def train_frozen_probe(data: Mapping[str, np.ndarray], encoders: Mapping[str, nn.Module], name: str, *,
+                       eval_at: Sequence[int], seed: int = 0, **fit_kwargs) -> list[dict]:
+    """The head alone on frozen camera embeddings: what a given encoder already holds of the offset."""
+    torch.manual_seed(seed)
+    features = frozen_features(data, encoders)
+    tensors = TensorDict({"features": features, "label": torch.from_numpy(data["label"])},
+                         batch_size=[len(features)])
+    return fit(_Regressor(nn.Identity(), ["features"], features.shape[-1]), tensors, data["episode"], name,
+               eval_at=eval_at, seed=seed, **fit_kwargs)
+
+
+def reinitialized(encoders: Mapping[str, nn.Module], seed: int = 0) -> dict[str, nn.Module]:
+    """Copies of `encoders` with every layer freshly initialised: the same architecture, untrained."""
+    torch.manual_seed(seed)
+    fresh = {k: copy.deepcopy(e) for k, e in encoders.items()}
+    for encoder in fresh.values():
+        for module in encoder.modules():
+            if module is not encoder and hasattr(module, "reset_parameters"):
+                module.reset_parameters()
+    return fresh
 
 
 def chance_rmse(data: Mapping[str, np.ndarray]) -> dict[str, float]:
@@ -194,20 +261,49 @@ def plot(rows: Sequence[Mapping[str, Any]], references: Mapping[str, Mapping[str
     plt.close(fig)
 
 
+def load_or_collect(path: Path | None, env_kwargs: Mapping[str, Any], episodes: int, steps: int, *, seed: int = 0,
+                    progress: bool = False) -> dict[str, np.ndarray]:
+    """`collect`, cached in the .npz `path` (None: no cache). A cache made with other settings is made again."""
+    meta = json.dumps({"env": dict(env_kwargs), "episodes": int(episodes), "steps": int(steps), "seed": int(seed)},
+                      sort_keys=True)
+    if path is not None and Path(path).exists():
+        with np.load(path) as cached:
+            if str(cached["meta"]) == meta:
+                return {k: cached[k] for k in cached.files if k != "meta"}
+        print(f"# {path} holds frames of other settings: collecting again", flush=True)
+    data = collect(env_kwargs, episodes, steps, seed=seed, progress=progress)
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        np.savez(path, meta=np.array(meta), **data)
+    return data
+
+
 def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: int, eval_at: Sequence[int],
-        variants: Sequence[ProbeVariant] = VARIANTS, image_channels: Sequence[int] = (16, 32, 32, 32),
-        seed: int = 0, progress: bool = True) -> dict[str, Any]:
-    """Collect, train every variant, write probe.csv / summary.json / curve.png under `out_dir`."""
+        variants: Sequence[ProbeVariant] = VARIANTS, frozen: Mapping[str, str | Path] | None = None,
+        image_channels: Sequence[int] = (16, 32, 32, 32), frames: Path | None = None, seed: int = 0,
+        progress: bool = True) -> dict[str, Any]:
+    """Collect (or load `frames`), train every variant, and with `frozen` ({name: run dir}) a head on each run's
+    frozen camera encoders plus one on a freshly initialised copy of the first; write probe.csv / summary.json / curve.png."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    data = collect(env_kwargs, episodes, steps, seed=seed, progress=progress)
+    data = load_or_collect(frames, env_kwargs, episodes, steps, seed=seed, progress=progress)
     collect_s = time.perf_counter() - t0
+    jobs = [(v.name, lambda v=v: train_probe(data, v, eval_at=eval_at, image_channels=image_channels, seed=seed))
+            for v in variants]
+    if frozen:
+        trained = {f"frozen: {name}": camera_encoders_of(run) for name, run in frozen.items()}
+        # the untrained reference: the first run's architecture, freshly initialised
+        encoders = {"frozen: untrained": reinitialized(next(iter(trained.values())), seed), **trained}
+        jobs += [(name, lambda name=name, enc=enc: train_frozen_probe(data, enc, name, eval_at=eval_at, seed=seed))
+                 for name, enc in encoders.items()]
+    if not jobs:
+        raise ValueError("nothing to probe: give at least one variant or frozen run")
     rows = []
-    for variant in variants:
-        rows += train_probe(data, variant, eval_at=eval_at, image_channels=image_channels, seed=seed)
+    for name, job in jobs:
+        rows += job()
         last = rows[-1]
-        print(f"# {variant.name}: after {last['updates']} updates RMSE x {last['rmse_x_mm']:.2f} mm, "
+        print(f"# {name}: after {last['updates']} updates RMSE x {last['rmse_x_mm']:.2f} mm, "
               f"y {last['rmse_y_mm']:.2f} mm, yaw {last['rmse_yaw_deg']:.2f} deg ({last['seconds']} s)", flush=True)
     with (out_dir / "probe.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -217,8 +313,8 @@ def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: i
     plot(rows, {"chance (predict the mean)": chance, "pose floor (hidden error std)": floor}, out_dir / "curve.png")
     summary = {"samples": int(len(data["label"])), "episodes": int(episodes), "steps_per_episode": int(steps),
                "seed": int(seed), "image_channels": list(image_channels), "env": dict(env_kwargs),
-               "variants": [asdict(v) for v in variants], "chance": chance,
-               "pose_floor": floor,
+               "variants": [asdict(v) for v in variants], "frozen": {k: str(v) for k, v in (frozen or {}).items()},
+               "chance": chance, "pose_floor": floor,
                "final": {r["variant"]: {k: r[k] for k in r if k.startswith("rmse_")}
                          for r in rows if r["updates"] == max(eval_at)},
                "collect_s": round(collect_s, 1), "total_s": round(time.perf_counter() - t0, 1)}

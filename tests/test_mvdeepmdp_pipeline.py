@@ -247,3 +247,46 @@ def test_fusion_report_tables_mean_and_range_over_seeds(tmp_path):
     assert "| poe | 80 (60-100) | 30 (20-40) | 55.0 |" in report
     assert "| fusion | part2 | part10 | mean |" in report and "| poe | 30 (20-40) | 80 (60-100) | 55.0 |" in report
     assert "| moe | 0 (0-0) | 0 (0-0) | 0.0 |" in report and "| fusion | TC1 | TC2 | mean |" in report
+
+
+def test_perception_probe_reads_the_frozen_camera_encoders_of_a_run(trained_run):
+    from peginsert.components.encoders import ModalityEncoder
+    from peginsert.pipelines.perception_probe import (
+        camera_encoders_of,
+        frozen_features,
+        reinitialized,
+        train_frozen_probe,
+    )
+    from peginsert.pipelines.transfer import load_run_config
+
+    run_dir, _ = trained_run
+    encoders = camera_encoders_of(run_dir)
+    assert sorted(encoders) == ["camera_0", "camera_1"] and all(isinstance(e, ModalityEncoder) for e in encoders.values())
+    _, checkpoint = load_run_config(run_dir)
+    saved = torch.load(checkpoint, map_location="cpu", weights_only=True)
+    first_conv = next(p for n, p in encoders["camera_0"].named_parameters() if p.ndim == 4)
+    assert any(t.shape == first_conv.shape and torch.equal(t, first_conv) for t in _tensors(saved)), \
+        "the probe's camera_0 weights are not the checkpoint's"
+    rng = np.random.default_rng(0)
+    data = {cam: rng.integers(0, 256, (40, 16, 16, 3), dtype=np.uint8) for cam in encoders}
+    data.update(label=rng.normal(size=(40, 3)).astype(np.float32), episode=np.repeat(np.arange(10), 4))
+    features = frozen_features(data, encoders)
+    assert features.shape == (40, 2 * encoders["camera_0"].out_features)
+    torch.testing.assert_close(features, frozen_features(data, camera_encoders_of(run_dir)))
+    fresh = frozen_features(data, reinitialized(encoders))
+    assert fresh.shape == features.shape and not torch.allclose(fresh, features)
+    torch.testing.assert_close(features, frozen_features(data, encoders))  # the copies, not the run's, were reset
+    rows = train_frozen_probe(data, encoders, "frozen: gpoe", eval_at=[2, 5])
+    assert [r["updates"] for r in rows] == [2, 5] and all(np.isfinite(r["rmse_x_mm"]) for r in rows)
+    assert not any(p.grad is not None for e in encoders.values() for p in e.parameters()), "the encoders moved"
+
+
+def _tensors(tree):
+    if isinstance(tree, torch.Tensor):
+        yield tree
+    elif isinstance(tree, dict):
+        for value in tree.values():
+            yield from _tensors(value)
+    elif isinstance(tree, (list, tuple)):
+        for value in tree:
+            yield from _tensors(value)

@@ -7,7 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from peginsert.pipelines.perception_probe import LABELS, ProbeVariant, collect, pose_floor, train_probe
+from peginsert.pipelines.perception_probe import (
+    LABELS,
+    ProbeVariant,
+    collect,
+    load_or_collect,
+    pose_floor,
+    train_probe,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 NO_NOISE = dict(pose_noise_mm=0.0, pose_noise_deg=0.0, wrench_noise_n=0.0, wrench_noise_nmm=0.0)
@@ -66,9 +73,17 @@ def test_script_writes_the_probe_files(tmp_path, monkeypatch):
 
     summary = perception_probe.main(["--episodes", "4", "--steps", "1", "--eval-at", "1", "3", "--variants", "pose",
                                      "cameras+pose+shift", "--out", str(tmp_path), "--no-progress",
-                                     "env.image_size=32"])
+                                     "--frames", str(tmp_path / "frames.npz"), "env.image_size=32"])
     rows = (tmp_path / "probe.csv").read_text().splitlines()
     assert rows[0].split(",")[:3] == ["variant", "updates", "train_loss"] and len(rows) == 1 + 2 * 2
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert saved == json.loads(json.dumps(summary)) and saved["env"]["target_error_mm"] == 2.0
     assert set(saved["final"]) == {"pose", "cameras+pose+shift"} and (tmp_path / "curve.png").stat().st_size > 10_000
+    import peginsert.pipelines.perception_probe as probe
+
+    calls = []
+    monkeypatch.setattr(probe, "collect", lambda *a, **k: calls.append(a) or synthetic(n=20, episodes=4))
+    cached = load_or_collect(tmp_path / "frames.npz", saved["env"], episodes=4, steps=1)  # same settings: the cache
+    assert calls == [] and len(cached["label"]) == saved["samples"] and cached["camera_0"].shape[1:] == (32, 32, 3)
+    other = load_or_collect(tmp_path / "frames.npz", saved["env"], episodes=5, steps=1)  # other settings: collected
+    assert len(calls) == 1 and len(other["label"]) == 20
