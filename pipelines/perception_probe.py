@@ -42,6 +42,7 @@ __all__ = ["LABELS", "VARIANTS", "ProbeVariant", "camera_encoders_of", "collect"
 
 CAMERAS = ("camera_0", "camera_1")
 LABELS = ("x_mm", "y_mm", "yaw_deg")  # the tool relative to the real board: what the pose does not show
+DEAD_STD = 1e-3  # an embedding dimension whose std over the frames is under this is reported as constant
 
 
 @dataclass(frozen=True)
@@ -203,13 +204,20 @@ def frozen_features(data: Mapping[str, np.ndarray], encoders: Mapping[str, nn.Mo
 
 def train_frozen_probe(data: Mapping[str, np.ndarray], encoders: Mapping[str, nn.Module], name: str, *,
                        eval_at: Sequence[int], seed: int = 0, **fit_kwargs) -> list[dict]:
-    """The head alone on frozen camera embeddings: what a given encoder already holds of the offset."""
+    """The head alone on frozen camera embeddings: what a given encoder already holds of the offset. Rows also
+    give the embedding's spread over the frames (mean per-dimension std, fraction of dims under `DEAD_STD`)."""
     torch.manual_seed(seed)
     features = frozen_features(data, encoders)
+    spread = features.std(0)
+    stats = {"embedding_std": float(spread.mean()), "embedding_dead_fraction": float((spread < DEAD_STD).float().mean())}
+    # standardised per dimension over all frames (no label is used): the probe asks what the embedding holds,
+    # not at which scale; a collapsed embedding (tiny spread) would otherwise look empty to Adam at this lr
+    features = (features - features.mean(0)) / features.std(0).clamp_min(1e-8)
     tensors = TensorDict({"features": features, "label": torch.from_numpy(data["label"])},
                          batch_size=[len(features)])
-    return fit(_Regressor(nn.Identity(), ["features"], features.shape[-1]), tensors, data["episode"], name,
+    rows = fit(_Regressor(nn.Identity(), ["features"], features.shape[-1]), tensors, data["episode"], name,
                eval_at=eval_at, seed=seed, **fit_kwargs)
+    return [{**row, **stats} for row in rows]
 
 
 def reinitialized(encoders: Mapping[str, nn.Module], seed: int = 0) -> dict[str, nn.Module]:
@@ -306,7 +314,7 @@ def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: i
         print(f"# {name}: after {last['updates']} updates RMSE x {last['rmse_x_mm']:.2f} mm, "
               f"y {last['rmse_y_mm']:.2f} mm, yaw {last['rmse_yaw_deg']:.2f} deg ({last['seconds']} s)", flush=True)
     with (out_dir / "probe.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer = csv.DictWriter(f, fieldnames=list(dict.fromkeys(k for r in rows for k in r)), restval="")
         writer.writeheader()
         writer.writerows(rows)
     chance, floor = chance_rmse(data), pose_floor(env_kwargs)

@@ -278,6 +278,9 @@ def test_perception_probe_reads_the_frozen_camera_encoders_of_a_run(trained_run)
     torch.testing.assert_close(features, frozen_features(data, encoders))  # the copies, not the run's, were reset
     rows = train_frozen_probe(data, encoders, "frozen: gpoe", eval_at=[2, 5])
     assert [r["updates"] for r in rows] == [2, 5] and all(np.isfinite(r["rmse_x_mm"]) for r in rows)
+    spread = features.std(0)
+    assert rows[0]["embedding_std"] == pytest.approx(float(spread.mean()))
+    assert rows[0]["embedding_dead_fraction"] == pytest.approx(float((spread < 1e-3).float().mean()))
     assert not any(p.grad is not None for e in encoders.values() for p in e.parameters()), "the encoders moved"
 
 
