@@ -188,6 +188,13 @@ results-ch4-protocol-probe: setup
 results-ch4-update-probe: setup
 	$(EXPERIMENT) mvdeepmdp_cpu_realistic_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- $(MVDEEPMDP_CH4) \
 		fusion=gpoe uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) train.updates_per_batch=3
+# Third probe: MVDeepMDP as results-ch4-mvdeepmdp with a sharper spatial softmax at init (temperature 0.1, not 1):
+# at 1 the keypoints of an untrained CNN hardly move between frames and the camera embeddings vary ~35x less than
+# the pose embedding (results/perception_probe_frozen/); at 0.1, ~7x less.
+.PHONY: results-ch4-keypoint-probe
+results-ch4-keypoint-probe: setup
+	$(EXPERIMENT) mvdeepmdp_cpu_realistic_kp01 --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- $(MVDEEPMDP_CH4) \
+		fusion=gpoe uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) +model.encoder_kwargs.keypoint_temperature=0.1
 # Figs. 4.5 / 4.7 / 4.8: MVDeepMDP variants (the gPoE / none / independent member is results-ch4-mvdeepmdp),
 # each evaluated zero-shot on Table 4.2 (transferability); 3 seeds for the fusions, CH4_VARIANT_SEEDS (2) else.
 CH4_VARIANT_SEEDS ?= 0 1

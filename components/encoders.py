@@ -100,7 +100,7 @@ def gaussian_head(in_features: int, latent_dim: int, min_std: float = 0.1) -> nn
 
 
 def _camera_trunk(in_channels: int, out_features: int, channels: Sequence[int], kernel_sizes, strides, paddings,
-                  learnable_temperature: bool) -> nn.Sequential:
+                  learnable_temperature: bool, keypoint_temperature: float = 1.0) -> nn.Sequential:
     channels = [int(c) for c in channels]
     if paddings is None:  # kernel // 2 keeps H / stride; border pixels still contribute keypoints
         paddings = [k // 2 for k in kernel_sizes] if isinstance(kernel_sizes, Sequence) else kernel_sizes // 2
@@ -109,7 +109,8 @@ def _camera_trunk(in_channels: int, out_features: int, channels: Sequence[int], 
     convs = ConvNet(in_features=int(in_channels), depth=len(channels), num_cells=channels, kernel_sizes=kernel_sizes,
                     strides=strides, paddings=paddings, activation_class=ChannelLayerNorm,
                     activation_kwargs=[{"normalized_shape": c} for c in channels], norm_class=nn.SiLU,
-                    aggregator_class=SpatialSoftmax, aggregator_kwargs={"learnable_temperature": learnable_temperature})
+                    aggregator_class=SpatialSoftmax, aggregator_kwargs={"learnable_temperature": learnable_temperature,
+                                                                         "temperature": keypoint_temperature})
     return nn.Sequential(convs, projection(2 * channels[-1], out_features))
 
 
@@ -225,12 +226,14 @@ def make_multimodal_encoder(
     embedding_dim: int = 128,
     min_std: float = 0.1,
     learnable_temperature: bool = True,
+    keypoint_temperature: float = 1.0,
 ) -> MultimodalEncoder:
     """The :class:`MultimodalEncoder` of SAC (``latent_dim=None``) or MVDeepMDP from a ``Composite`` spec.
 
     Modality order: ``image_keys`` then ``state_keys``. Cameras: conv ``image_channels`` with per-layer (or
     common) ``kernel_sizes``, ``strides`` (64x64 -> 8x8, 128x128 -> 16x16 by default) and ``paddings``
-    (None: ``kernel // 2``), keypoints projected to ``image_out``. States: a projection to ``state_out``, or
+    (None: ``kernel // 2``), keypoints (spatial softmax, initial temperature ``keypoint_temperature``) projected to
+    ``image_out``. States: a projection to ``state_out``, or
     with ``state_hidden`` an LN+SiLU MLP whose last layer is the embedding. ``latent_dim``: Gaussian heads
     (``min_std``) and embeddings brought to ``embedding_dim``.
     """
@@ -243,7 +246,7 @@ def make_multimodal_encoder(
         f = spec_features(observation_spec, key, image=image)
         if image:
             trunk, out = _camera_trunk(f, image_out, image_channels, kernel_sizes, strides, paddings,
-                                       learnable_temperature), int(image_out)
+                                       learnable_temperature, keypoint_temperature), int(image_out)
         elif state_hidden is None:
             trunk, out = projection(f, state_out), int(state_out)
         else:

@@ -157,6 +157,21 @@ def test_camera_trunk_is_conv_layernorm_silu_spatial_softmax_projection():
     assert _n(cam) == 896 + 64 + 18496 + 128 + 73856 + 256 + 295168 + 512 + 1 + 65664 + 256 == 455_297
 
 
+def test_keypoint_temperature_sets_the_spatial_softmax_and_sharpens_the_keypoints():
+    torch.manual_seed(0)
+    frames = torch.rand(64, 3, 64, 64) - 0.5
+    spread = {}
+    for temperature in (1.0, 0.1):
+        torch.manual_seed(0)  # same weights: only the temperature differs
+        cam = _camera(CPU_IMAGE_CHANNELS, keypoint_temperature=temperature)
+        softmax = cam.trunk[0][-1]
+        assert softmax.log_temperature.exp().item() == pytest.approx(temperature)
+        with torch.no_grad():
+            spread[temperature] = cam.trunk[0](frames).std(0).mean().item()  # keypoints' spread over frames
+    # softmax(x / T) over the conv map: a lower T concentrates each keypoint's mass, so keypoints move more
+    assert spread[0.1] > 3 * spread[1.0]
+
+
 @pytest.mark.parametrize("size", [64, 128])
 @pytest.mark.parametrize("batch", [(), (2,), (2, 3)])
 def test_camera_output_shapes_at_any_resolution(size, batch):
