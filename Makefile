@@ -57,7 +57,7 @@ CPU_SEED_JOBS ?= 3
 BASELINE_METHODS := straight_down random_search spiral_search pose_servo
 .PHONY: results-baselines-thesis results-baselines-realistic results-sac-state-thesis results-sac-state-realistic \
 	results-sac-state-ray-thesis \
-	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-perception-probe \
+	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-perception-probe results-perception-probe-frozen \
 	results-ch3-figures readme \
 	results-mvdeepmdp-gpoe-thesis results-mvdeepmdp-moe-thesis results-mvdeepmdp-gpoe-stopgrad-thesis \
 	results-mvdeepmdp-gpoe-klbalance-thesis results-mvdeepmdp-moe-klbalance-thesis \
@@ -123,6 +123,13 @@ results-camera-resolution: setup
 # after how many updates? 3000 training-env frames, 4 regressors; about 60 min on one loaded core.
 results-perception-probe: setup
 	$(PY) scripts/perception_probe.py --eval-at 100 250 500 1000 1500 --threads 1 --out results/perception_probe --no-progress
+# The same frames, a head on the frozen camera encoders of trained ch4 runs (their checkpoints under outputs/, from
+# make results-ch4-drq / results-ch4-mvdeepmdp) and on an untrained copy; spread.csv: the untrained camera
+# pathway's spread over the frames per spatial-softmax temperature. A few minutes once the frames are cached.
+PROBE_RUNS ?= outputs/experiments/drq_cpu_realistic/seed0 outputs/experiments/mvdeepmdp_cpu_realistic/seed0
+results-perception-probe-frozen: setup
+	$(PY) scripts/perception_probe.py --variants --frozen $(PROBE_RUNS) --spread-temperatures 1 0.3 0.1 0.03 \
+		--eval-at 100 250 500 1000 1500 --threads 1 --out results/perception_probe_frozen --no-progress
 readme: setup
 	$(PY) scripts/readme_tables.py
 # Fig. 3.12 / 3.14 / 3.15 for one seed of each trained experiment (thesis: TC7 disturbance, z_init 40 mm).

@@ -37,7 +37,7 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-__all__ = ["LABELS", "VARIANTS", "ProbeVariant", "camera_encoders_of", "collect", "fit", "frozen_features",
+__all__ = ["LABELS", "VARIANTS", "ProbeVariant", "camera_encoders_of", "collect", "embedding_spread", "fit", "frozen_features",
            "load_or_collect", "pose_floor", "reinitialized", "run", "train_frozen_probe", "train_probe"]
 
 CAMERAS = ("camera_0", "camera_1")
@@ -231,6 +231,30 @@ def reinitialized(encoders: Mapping[str, nn.Module], seed: int = 0) -> dict[str,
     return fresh
 
 
+def embedding_spread(data: Mapping[str, np.ndarray], temperatures: Sequence[float], *,
+                     image_channels: Sequence[int] = (16, 32, 32, 32), seed: int = 0) -> list[dict[str, float]]:
+    """At initialisation, per spatial-softmax temperature: how much the camera pathway varies over the frames
+    (mean per-dimension std of camera_0's keypoints and of both cameras' embeddings) against the pose
+    embedding's, the other input of the heads. The same weights at every temperature (same seed)."""
+    from peginsert.components.encoders import make_multimodal_encoder
+
+    rows = []
+    keys = [*CAMERAS, "pose"]
+    for temperature in temperatures:
+        torch.manual_seed(seed)
+        encoder = make_multimodal_encoder(_observation_spec(data, keys), image_keys=CAMERAS, state_keys=("pose",),
+                                          image_channels=image_channels, keypoint_temperature=float(temperature))
+        camera = encoder.encoders["camera_0"]
+        with torch.no_grad():
+            keypoints = camera.trunk[0](camera.pixel_scale(camera_0=torch.from_numpy(data["camera_0"])))
+            pose = encoder.encoders["pose"](torch.from_numpy(data["pose"]))
+        cameras = frozen_features(data, {k: encoder.encoders[k] for k in CAMERAS})
+        rows.append({"temperature": float(temperature), "keypoint_std": float(keypoints.std(0).mean()),
+                     "camera_embedding_std": float(cameras.std(0).mean()),
+                     "pose_embedding_std": float(pose.std(0).mean())})
+    return rows
+
+
 def chance_rmse(data: Mapping[str, np.ndarray]) -> dict[str, float]:
     """RMSE of predicting the mean label: the floor that carries no information about the sample."""
     return {f"rmse_{k}": float(v) for k, v in zip(LABELS, data["label"].std(0))}
@@ -288,10 +312,11 @@ def load_or_collect(path: Path | None, env_kwargs: Mapping[str, Any], episodes: 
 
 def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: int, eval_at: Sequence[int],
         variants: Sequence[ProbeVariant] = VARIANTS, frozen: Mapping[str, str | Path] | None = None,
-        image_channels: Sequence[int] = (16, 32, 32, 32), frames: Path | None = None, seed: int = 0,
-        progress: bool = True) -> dict[str, Any]:
+        image_channels: Sequence[int] = (16, 32, 32, 32), frames: Path | None = None,
+        spread_temperatures: Sequence[float] = (), seed: int = 0, progress: bool = True) -> dict[str, Any]:
     """Collect (or load `frames`), train every variant, and with `frozen` ({name: run dir}) a head on each run's
-    frozen camera encoders plus one on a freshly initialised copy of the first; write probe.csv / summary.json / curve.png."""
+    frozen camera encoders plus one on a freshly initialised copy of the first; write probe.csv / summary.json /
+    curve.png, and with `spread_temperatures` spread.csv (`embedding_spread`)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -307,6 +332,15 @@ def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: i
                  for name, enc in encoders.items()]
     if not jobs:
         raise ValueError("nothing to probe: give at least one variant or frozen run")
+    if spread_temperatures:
+        spread = embedding_spread(data, spread_temperatures, image_channels=image_channels, seed=seed)
+        with (out_dir / "spread.csv").open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(spread[0]))
+            writer.writeheader()
+            writer.writerows(spread)
+        for row in spread:
+            print(f"# spread at T={row['temperature']:g}: keypoints {row['keypoint_std']:.4f}, camera embedding "
+                  f"{row['camera_embedding_std']:.4f}, pose embedding {row['pose_embedding_std']:.4f}", flush=True)
     rows = []
     for name, job in jobs:
         rows += job()

@@ -45,6 +45,9 @@ def main(argv=None) -> dict:
                    help="end-to-end regressors to train (none: only --frozen)")
     p.add_argument("--frozen", nargs="*", default=[], metavar="RUN_DIR",
                    help="trained runs (or checkpoints) whose frozen camera encoders get a probe head")
+    p.add_argument("--spread-temperatures", type=float, nargs="*", default=[],
+                   help="also write spread.csv: the untrained camera pathway's spread over the frames per spatial-"
+                        "softmax temperature, against the pose embedding's")
     p.add_argument("--frames", default=str(ROOT / "outputs" / "perception_probe" / "frames.npz"),
                    help="frame cache (.npz); 'none' to collect without caching")
     p.add_argument("--seed", type=int, default=0)
@@ -67,7 +70,8 @@ def main(argv=None) -> dict:
     summary = run(Path(args.out), env_kwargs, episodes=args.episodes, steps=args.steps, eval_at=args.eval_at,
                   variants=[v for v in VARIANTS if v.name in args.variants], frozen=frozen,
                   image_channels=list(cfg.model.image_channels),
-                  frames=None if args.frames == "none" else Path(args.frames), seed=args.seed,
+                  frames=None if args.frames == "none" else Path(args.frames),
+                  spread_temperatures=args.spread_temperatures, seed=args.seed,
                   progress=not args.no_progress)
     print(f"wrote {args.out}: {summary['samples']} samples; pose floor "
           + ", ".join(f"{k.removeprefix('rmse_')} {v:.2f}" for k, v in summary["pose_floor"].items()))

@@ -11,6 +11,7 @@ from peginsert.pipelines.perception_probe import (
     LABELS,
     ProbeVariant,
     collect,
+    embedding_spread,
     load_or_collect,
     pose_floor,
     train_probe,
@@ -57,6 +58,14 @@ def test_the_probe_learns_what_its_inputs_hold_and_nothing_else():
                         image_channels=(8, 8, 8, 8))
     held_out = np.array([noise[-1][f"rmse_{k}"] for k in LABELS])
     assert np.all(held_out > 0.8 * chance), (held_out, chance)  # random frames: no better than the mean
+
+
+def test_a_sharper_spatial_softmax_spreads_the_untrained_camera_pathway_and_leaves_the_pose_alone():
+    rows = embedding_spread(synthetic(n=64, episodes=8), [1.0, 0.1], image_channels=(8, 8, 8, 8))
+    assert [r["temperature"] for r in rows] == [1.0, 0.1]
+    assert rows[1]["keypoint_std"] > 3 * rows[0]["keypoint_std"]
+    assert rows[1]["camera_embedding_std"] > rows[0]["camera_embedding_std"]
+    assert rows[0]["pose_embedding_std"] == pytest.approx(rows[1]["pose_embedding_std"])  # same seed, same weights
 
 
 def test_pose_floor_is_the_hidden_errors_std():
