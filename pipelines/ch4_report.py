@@ -276,28 +276,35 @@ def _budget_section(histories: Mapping[str, Mapping[str, list[dict]]]) -> list[s
     return lines + [""]
 
 
+PROBES = {"perception_probe": "end to end (a fresh CNN trained on the offset)",
+          "perception_probe_frozen": "a head on frozen camera encoders (trained runs and an untrained copy)"}
+
+
 def _probe_section(results_root: str | Path) -> list[str]:
-    """The supervised perception probe (`make results-perception-probe`) beside the budget: what the camera CNN
-    reads of the hidden offset at each update count, when trained on it directly."""
-    folder = Path(results_root) / "perception_probe"
-    lines = ["## Perception probe: the hidden offset read by the camera CNN, supervised", ""]
-    if not (folder / "probe.csv").exists():
+    """The supervised perception probes (`make results-perception-probe[-frozen]`) beside the budget: what a camera
+    CNN reads of the hidden offset at each update count, trained on it directly or frozen."""
+    lines = ["## Perception probe: the hidden offset read from the cameras, supervised", ""]
+    found = [name for name in PROBES if (Path(results_root) / name / "probe.csv").exists()]
+    if not found:
         return lines + ["Not run yet (`make results-perception-probe`).", ""]
-    with (folder / "probe.csv").open(newline="") as f:
-        rows = list(csv.DictReader(f))
-    floor = json.loads((folder / "summary.json").read_text())["pose_floor"]
-    updates = sorted({int(r["updates"]) for r in rows})
+    floor = json.loads((Path(results_root) / found[0] / "summary.json").read_text())["pose_floor"]
     lines += ["Held-out RMSE of the tool's offset from the *real* board (x, y per axis in mm / yaw in deg) after that "
               "many supervised updates (Adam 3e-4, batch 128) on training-env frames. Pose floor: the hidden "
               f"error's std ({floor['rmse_x_mm']:.2f} mm / {floor['rmse_yaw_deg']:.2f} deg), all that the pose "
-              "alone allows.", "",
-              "| Inputs | " + " | ".join(f"{u} updates" for u in updates) + " |", "|---" * (len(updates) + 1) + "|"]
-    for variant in dict.fromkeys(r["variant"] for r in rows):
-        by_updates = {int(r["updates"]): r for r in rows if r["variant"] == variant}
-        lines.append(f"| {variant} | " + " | ".join(
-            f"{math.hypot(float(r['rmse_x_mm']), float(r['rmse_y_mm'])) / math.sqrt(2):.2f} / "
-            f"{float(r['rmse_yaw_deg']):.2f}" if (r := by_updates.get(u)) else "-" for u in updates) + " |")
-    return lines + ["", "![probe](../perception_probe/curve.png)", ""]
+              "alone allows.", ""]
+    for name in found:
+        with (Path(results_root) / name / "probe.csv").open(newline="") as f:
+            rows = list(csv.DictReader(f))
+        updates = sorted({int(r["updates"]) for r in rows})
+        lines += [f"`results/{name}/`: {PROBES[name]}.", "",
+                  "| Inputs | " + " | ".join(f"{u} updates" for u in updates) + " |", "|---" * (len(updates) + 1) + "|"]
+        for variant in dict.fromkeys(r["variant"] for r in rows):
+            by_updates = {int(r["updates"]): r for r in rows if r["variant"] == variant}
+            lines.append(f"| {variant} | " + " | ".join(
+                f"{math.hypot(float(r['rmse_x_mm']), float(r['rmse_y_mm'])) / math.sqrt(2):.2f} / "
+                f"{float(r['rmse_yaw_deg']):.2f}" if (r := by_updates.get(u)) else "-" for u in updates) + " |")
+        lines += ["", f"![{name}](../{name}/curve.png)", ""]
+    return lines
 
 
 def load_separation(results_root: str | Path, experiment: str) -> dict[str, float]:

@@ -164,6 +164,7 @@ def test_probe_table_gives_per_axis_xy_and_yaw_rmse_against_the_pose_floor(repor
     assert "error's std (1.15 mm / 1.73 deg)" in md and "| Inputs | 100 updates | 500 updates |" in md
     assert "| pose | 1.15 / 2.00 | 1.15 / 1.90 |" in md  # sqrt((1.2² + 1.1²) / 2) = 1.15
     assert "| cameras | 0.35 / 1.50 | - |" in md  # sqrt((0.3² + 0.4²) / 2) = 0.354
+    assert "`results/perception_probe/`: end to end" in md and "perception_probe_frozen" not in md
     write_report(tmp_path, tmp_path / "chapter4", reps=10)
     assert "Not run yet (`make results-perception-probe`)." in (tmp_path / "chapter4" / "report.md").read_text()
 
