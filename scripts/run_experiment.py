@@ -122,6 +122,19 @@ def committed(results_dir: Path, evaluation_only: bool, scenarios: list[str] = (
     return finished(results_dir, evaluation_only, scenarios) and (results_dir / "eval.csv").exists()
 
 
+def logged_history(run_dir: Path) -> list[dict]:
+    """The learning curve of a run stopped before it wrote history.json (written at the end of training), from
+    its CSV logger: `logs/<name>/scalars/<key>.csv` rows `step,value`, merged by step into history rows."""
+    by_step: dict[int, dict] = {}
+    for scalars in sorted(run_dir.glob("logs/*/scalars")):
+        for path in sorted(scalars.rglob("*.csv")):
+            key = path.relative_to(scalars).with_suffix("").as_posix()  # e.g. train/success_rate
+            with path.open(newline="") as f:
+                for step, value in csv.reader(f):
+                    by_step.setdefault(int(float(step)), {"env_steps": int(float(step))})[key] = float(value)
+    return [by_step[step] for step in sorted(by_step)]
+
+
 def collect(run_dir: Path, dest: Path) -> None:
     """Copy the small files of one finished run into `dest` (with its scenario tables, if any)."""
     dest.mkdir(parents=True, exist_ok=True)
@@ -140,8 +153,8 @@ def collect(run_dir: Path, dest: Path) -> None:
     if config.exists():
         shutil.copy2(config, dest / "config.yaml")
     history = run_dir / "history.json"
-    if history.exists():
-        rows = json.loads(history.read_text())
+    rows = json.loads(history.read_text()) if history.exists() else logged_history(run_dir)
+    if rows:
         keys = sorted({k for row in rows for k in row}, key=lambda k: (k != "env_steps", k))
         with (dest / "history.csv").open("w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=keys)

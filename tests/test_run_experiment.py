@@ -248,3 +248,14 @@ def test_finished_steps_reach_results_before_a_later_step_fails(run_experiment, 
     run_experiment.main()  # partly in results/, not committed: the missing step runs, on the kept outputs
     out = capsys.readouterr().out
     assert "adapt.py" in out and "train.py" not in out and (seed0 / "adaptation" / "summary.json").exists()
+
+
+def test_a_run_stopped_before_history_json_is_collected_from_its_csv_logger(run_experiment, tmp_path):
+    run_dir = tmp_path / "run"
+    scalars = run_dir / "logs" / "mvdeepmdp_cpu" / "scalars"
+    (scalars / "train").mkdir(parents=True)
+    (scalars / "train" / "success_rate.csv").write_text("500,0.0\n1000,0.25\n")
+    (scalars / "updates.csv").write_text("500,41.0\n1000,91.0\n1500,141.0\n")
+    run_experiment.collect(run_dir, tmp_path / "dest")
+    lines = (tmp_path / "dest" / "history.csv").read_text().splitlines()
+    assert lines == ["env_steps,train/success_rate,updates", "500,0.0,41.0", "1000,0.25,91.0", "1500,,141.0"]
