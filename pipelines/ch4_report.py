@@ -27,6 +27,7 @@ import numpy as np
 from peginsert.pipelines.aggregate_report import markdown_table, plot_aggregates
 from peginsert.pipelines.eval_report import save_figure
 from peginsert.pipelines.evaluation import load_rows
+from peginsert.pipelines.perception_probe import xy_rmse
 from peginsert.pipelines.rliable_stats import aggregate, improvement, score_matrices
 from peginsert.pipelines.transfer import SCENARIOS, THESIS_TABLES
 
@@ -302,7 +303,7 @@ def _probe_section(results_root: str | Path) -> list[str]:
         for variant in dict.fromkeys(r["variant"] for r in rows):
             by_updates = {int(r["updates"]): r for r in rows if r["variant"] == variant}
             lines.append(f"| {variant} | " + " | ".join(
-                f"{math.hypot(float(r['rmse_x_mm']), float(r['rmse_y_mm'])) / math.sqrt(2):.2f} / "
+                f"{xy_rmse(r):.2f} / "
                 f"{float(r['rmse_yaw_deg']):.2f}" if (r := by_updates.get(u)) else "-" for u in updates) + " |")
         lines += ["", f"![{name}](../{name}/curve.png)", ""]
     return lines

@@ -38,7 +38,7 @@ from tensordict import TensorDict
 from torch import nn
 
 __all__ = ["LABELS", "VARIANTS", "ProbeVariant", "camera_encoders_of", "collect", "embedding_spread", "fit", "frozen_features",
-           "load_or_collect", "pose_floor", "reinitialized", "run", "train_frozen_probe", "train_probe"]
+           "load_or_collect", "pose_floor", "xy_rmse", "reinitialized", "run", "train_frozen_probe", "train_probe"]
 
 CAMERAS = ("camera_0", "camera_1")
 LABELS = ("x_mm", "y_mm", "yaw_deg")  # the tool relative to the real board: what the pose does not show
@@ -163,7 +163,6 @@ def train_probe(data: Mapping[str, np.ndarray], variant: ProbeVariant, *, eval_a
     from peginsert.components.augmentations import RandomShift
     from peginsert.components.encoders import make_multimodal_encoder
 
-    eval_at = _check_eval_at(eval_at)
     torch.manual_seed(seed)
     keys = [*(CAMERAS if variant.cameras else ()), *(("pose",) if variant.pose else ())]
     tensors = TensorDict({k: torch.from_numpy(data[k]) for k in (*keys, "label")}, batch_size=[len(data["label"])])
@@ -260,6 +259,11 @@ def chance_rmse(data: Mapping[str, np.ndarray]) -> dict[str, float]:
     return {f"rmse_{k}": float(v) for k, v in zip(LABELS, data["label"].std(0))}
 
 
+def xy_rmse(row: Mapping[str, Any]) -> float:
+    """The per-axis RMSE of x and y together, sqrt((rmse_x² + rmse_y²) / 2), from a probe row (CSV strings too)."""
+    return float(np.hypot(float(row["rmse_x_mm"]), float(row["rmse_y_mm"])) / np.sqrt(2))
+
+
 def pose_floor(env_kwargs: Mapping[str, Any]) -> dict[str, float]:
     """The hidden error's std, e / sqrt(3) for U(-e, e): what a regressor that sees only the pose is left with
     (the error is drawn independently of the pose; its yaw also rotates the xy offset, a < 0.3 mm effect)."""
@@ -277,12 +281,10 @@ def plot(rows: Sequence[Mapping[str, Any]], references: Mapping[str, Mapping[str
     for ax, (label, unit) in zip(axes, (("xy", "mm"), ("yaw_deg", "deg"))):
         for name in dict.fromkeys(r["variant"] for r in rows):
             mine = [r for r in rows if r["variant"] == name]
-            y = [np.hypot(r["rmse_x_mm"], r["rmse_y_mm"]) / np.sqrt(2) if label == "xy" else r["rmse_yaw_deg"]
-                 for r in mine]
+            y = [xy_rmse(r) if label == "xy" else r["rmse_yaw_deg"] for r in mine]
             ax.plot([r["updates"] for r in mine], y, marker="o", label=name)
         for (name, ref), style in zip(references.items(), ("--", ":")):
-            level = (np.hypot(ref["rmse_x_mm"], ref["rmse_y_mm"]) / np.sqrt(2) if label == "xy"
-                     else ref["rmse_yaw_deg"])
+            level = xy_rmse(ref) if label == "xy" else ref["rmse_yaw_deg"]
             ax.axhline(level, color="grey", ls=style, label=name)
         ax.set(xscale="log", xlabel="supervised updates (batch 128)", ylabel=f"held-out RMSE ({unit})",
                title=f"real offset {'x, y (per axis)' if label == 'xy' else 'yaw'}")
