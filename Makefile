@@ -57,7 +57,7 @@ CPU_SEED_JOBS ?= 3
 BASELINE_METHODS := straight_down random_search spiral_search pose_servo
 .PHONY: results-baselines-thesis results-baselines-realistic results-sac-state-thesis results-sac-state-realistic \
 	results-sac-state-ray-thesis \
-	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-perception-probe results-perception-probe-frozen \
+	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-perception-probe results-perception-probe-frozen results-occlusion \
 	results-ch3-figures readme \
 	results-mvdeepmdp-gpoe-thesis results-mvdeepmdp-moe-thesis results-mvdeepmdp-gpoe-stopgrad-thesis \
 	results-mvdeepmdp-gpoe-klbalance-thesis results-mvdeepmdp-moe-klbalance-thesis \
@@ -130,6 +130,13 @@ PROBE_RUNS ?= outputs/experiments/drq_cpu_realistic/seed0 outputs/experiments/mv
 results-perception-probe-frozen: setup
 	$(PY) scripts/perception_probe.py --variants --frozen $(PROBE_RUNS) --spread-temperatures 1 0.3 0.1 0.03 \
 		--eval-at 100 250 500 1000 1500 --threads 1 --out results/perception_probe_frozen --no-progress
+# Sensor occlusion (scripts/occlusion_eval.py): trained ch4 runs (checkpoints under outputs/) on their training case,
+# TC1, with the cameras, the wrench, both, or the pose held at a reference episode's reset reading. Resumes.
+OCCLUSION_RUNS ?= outputs/experiments/sac_cpu_realistic_ch4/seed0 outputs/experiments/drq_cpu_realistic/seed0 \
+	outputs/experiments/mvdeepmdp_cpu_realistic/seed0
+OCCLUSION_TRIALS ?= 30
+results-occlusion: setup
+	$(PY) scripts/occlusion_eval.py $(OCCLUSION_RUNS) --trials $(OCCLUSION_TRIALS) --out results/occlusion --no-progress
 readme: setup
 	$(PY) scripts/readme_tables.py
 # Fig. 3.12 / 3.14 / 3.15 for one seed of each trained experiment (thesis: TC7 disturbance, z_init 40 mm).

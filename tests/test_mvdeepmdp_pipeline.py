@@ -293,3 +293,15 @@ def _tensors(tree):
     elif isinstance(tree, (list, tuple)):
         for value in tree:
             yield from _tensors(value)
+
+
+def test_occlusion_eval_script_writes_and_resumes(trained_run, tmp_path, capsys):
+    script = _script("occlusion_eval")
+    run_dir, _ = trained_run
+    argv = [str(run_dir), "--conditions", "none", "cameras", "--trials", "1", "--out", str(tmp_path), "--no-progress"]
+    rows = script.main(argv)
+    label = f"gpoe ({run_dir.name})"
+    assert [r["method"] for r in rows] == [label, f"{label}, cameras held"]
+    assert load_rows(tmp_path / "eval.csv") == rows and (tmp_path / "occlusion.png").stat().st_size > 0
+    assert "| run | none | cameras held |" in (tmp_path / "occlusion.md").read_text()
+    assert script.main(argv) == rows and "every condition already in" in capsys.readouterr().out
