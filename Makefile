@@ -126,7 +126,8 @@ results-perception-probe: setup
 # The same frames, a head on the frozen camera encoders of trained ch4 runs (their checkpoints under outputs/, from
 # make results-ch4-drq / results-ch4-mvdeepmdp) and on an untrained copy; spread.csv: the untrained camera
 # pathway's spread over the frames per spatial-softmax temperature. A few minutes once the frames are cached.
-PROBE_RUNS ?= outputs/experiments/drq_cpu_realistic/seed0 outputs/experiments/mvdeepmdp_cpu_realistic/seed0
+PROBE_RUNS ?= outputs/experiments/drq_cpu_realistic/seed0 outputs/experiments/mvdeepmdp_cpu_realistic/seed0 \
+	outputs/experiments/sac_cpu_realistic_ch4/seed0
 results-perception-probe-frozen: setup
 	$(PY) scripts/perception_probe.py --variants --frozen $(PROBE_RUNS) --spread-temperatures 1 0.3 0.1 0.03 \
 		--eval-at 100 250 500 1000 1500 --threads 1 --out results/perception_probe_frozen --no-progress
@@ -209,6 +210,13 @@ results-ch4-update-probe: setup
 results-ch4-keypoint-probe: setup
 	$(EXPERIMENT) mvdeepmdp_cpu_realistic_kp01 --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- $(MVDEEPMDP_CH4) \
 		fusion=gpoe uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) +model.encoder_kwargs.keypoint_temperature=0.1
+# Fourth probe: both of sac_cpu's differences at once (the chapter-3 2 mm / 3 deg disturbance and 3 updates per
+# rollout): MVDeepMDP trained as the one image method that reaches 100 % in `realistic`.
+.PHONY: results-ch4-sac-protocol-probe
+results-ch4-sac-protocol-probe: setup
+	$(EXPERIMENT) mvdeepmdp_cpu_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- $(MVDEEPMDP_CH4) \
+		fusion=gpoe uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 \
+		train.updates_per_batch=3
 # Figs. 4.5 / 4.7 / 4.8: MVDeepMDP variants (the gPoE / none / independent member is results-ch4-mvdeepmdp),
 # each evaluated zero-shot on Table 4.2 (transferability); 3 seeds for the fusions, CH4_VARIANT_SEEDS (2) else.
 CH4_VARIANT_SEEDS ?= 0 1

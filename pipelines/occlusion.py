@@ -1,19 +1,26 @@
 """Sensor occlusion: which observations a trained policy's success rests on.
 
-Each condition holds some observation keys at a *reference reading* for the whole episode, as a sensor that
-stopped updating would: the reset observation of one fixed reference episode of the same cell (part, board,
-test case, sensor settings), drawn with a seed no evaluation trial uses. Then the usual evaluation runs
-(`peginsert.pipelines.evaluation.evaluate`: same trial seeds, same rows schema). The reference reading is in
-the observation distribution (a real frame, a real free-air wrench), so a drop in success measures what the
-live sensor contributed, not the policy's reaction to an input it never saw (zeros would be that).
+Each condition holds some observation keys fixed for the whole episode, as a sensor that stopped updating would,
+at one of two readings (`Condition.source`):
+* "reference": the reset observation of one fixed reference episode of the same cell (part, board, test case 1,
+  sensor settings), drawn with a seed no evaluation trial uses. What the sensor showed about *this* episode (the
+  hidden placement error, the grasp) is gone.
+* "episode": this episode's own reset observation. What it showed at the start stays; only the feedback during
+  the episode is gone.
+Then the usual evaluation runs (`peginsert.pipelines.evaluation.evaluate`: same trial seeds, same rows schema).
+Both readings are in the observation distribution (a real frame, a real free-air wrench), so a drop in success
+measures what the live sensor contributed rather than the reaction to an input never seen (zeros would be that);
+a static frame while the tool moves is still a combination training never showed, which "episode" bounds.
 
-In the `realistic` cell the pose cannot show the board's hidden placement error; a policy that succeeds with
-the cameras held has solved the task by force-guided search, and one that fails has used what it saw.
+In the `realistic` cell the pose cannot show the board's hidden placement error: a policy that succeeds with
+the cameras held at the reference reading has solved the task by force-guided search, one that fails has used
+what it saw, and "episode" tells whether it needed more than the first frame.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,17 +31,25 @@ from torchrl.envs import Compose, Transform
 
 from peginsert.envs import make_env
 
-__all__ = ["CONDITIONS", "REFERENCE_SEED", "HeldObservation", "OccludedPolicy", "OccludedPolicyFactory",
+__all__ = ["CONDITIONS", "REFERENCE_SEED", "Condition", "HeldAtReset", "HeldObservation", "OccludedPolicy", "OccludedPolicyFactory",
            "evaluate_occluded", "held_transform", "plot_occlusion", "reference_observation", "split_method",
            "wilson_interval", "write_occlusion_markdown"]
 
-#: condition name -> observation keys held at the reference reading ("none": the live policy)
-CONDITIONS: dict[str, tuple[str, ...]] = {
-    "none": (),
-    "cameras": ("camera_0", "camera_1"),
-    "wrench": ("wrench",),
-    "cameras+wrench": ("camera_0", "camera_1", "wrench"),
-    "pose": ("pose",),
+@dataclass(frozen=True)
+class Condition:
+    keys: tuple[str, ...]       # observation keys held
+    source: str = "reference"   # "reference": a reference episode's reset reading; "episode": this episode's
+
+
+CAMERAS = ("camera_0", "camera_1")
+#: condition name -> held keys and reading ("none": the live policy)
+CONDITIONS: dict[str, Condition] = {
+    "none": Condition(()),
+    "cameras": Condition(CAMERAS),
+    "cameras_frozen": Condition(CAMERAS, "episode"),
+    "wrench": Condition(("wrench",)),
+    "cameras+wrench": Condition((*CAMERAS, "wrench")),
+    "pose": Condition(("pose",)),
 }
 # evaluation trial seeds are 31-bit hashes (`trial_seed`); one fixed value for the reference episode
 REFERENCE_SEED = 987_654_321
@@ -54,6 +69,32 @@ class HeldObservation(Transform):
                              f"the held reading's {tuple(self.value.shape)}")
         return self.value.to(observation.device, observation.dtype).expand_as(observation).clone()
 
+
+
+class HeldAtReset(Transform):
+    """Replaces `key` by its reading at the episode's first step (where the env's `InitTracker` sets
+    `is_init`): a sensor that froze after the reset. Stateful: it must see an episode's steps in order. It needs
+    the step's `is_init` beside the observation, so it overrides `forward` (the hook that reads the tensordict; the
+    policy wrapper applies it to the env's tensordicts), not `_apply_transform`."""
+
+    def __init__(self, key: str, init_key: str = "is_init"):
+        super().__init__(in_keys=[key], out_keys=[key])
+        self.init_key = init_key
+        self.held: torch.Tensor | None = None
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        key = self.in_keys[0]
+        observation, init = tensordict.get(key), tensordict.get(self.init_key, None)
+        if init is None:
+            raise KeyError(f"HeldAtReset({key!r}) needs {self.init_key!r} in the tensordict (an InitTracker env)")
+        batch = tensordict.batch_size
+        start = init.reshape(*batch, *([1] * (observation.ndim - len(batch))))
+        if self.held is None or self.held.shape != observation.shape:
+            if not bool(init.all()):
+                raise RuntimeError(f"HeldAtReset({key!r}): the first tensordict it sees must be a reset one")
+            self.held = observation.clone()
+        self.held = torch.where(start, observation, self.held)
+        return tensordict.set(key, self.held.clone())
 
 def reference_observation(keys: Sequence[str], *, part: str, board: str | None, test_case: int = 1,
                           seed: int = REFERENCE_SEED, env_kwargs: Mapping[str, Any] | None = None) -> dict[str, torch.Tensor]:
@@ -112,15 +153,17 @@ def evaluate_occluded(policy_factory, conditions: Sequence[str], *, part: str, b
     if unknown:
         raise ValueError(f"unknown occlusion condition(s) {unknown}; choose from {list(CONDITIONS)}")
     rows: list[dict[str, Any]] = []
-    for condition in conditions:
-        keys = CONDITIONS[condition]
+    for name in conditions:
+        condition = CONDITIONS[name]
         factory = policy_factory
-        if keys:
-            reference = reference_observation(keys, part=part, board=board, env_kwargs=env_kwargs)
+        if condition.source == "episode":
+            factory = OccludedPolicyFactory(policy_factory, Compose(*(HeldAtReset(k) for k in condition.keys)))
+        elif condition.keys:
+            reference = reference_observation(condition.keys, part=part, board=board, env_kwargs=env_kwargs)
             factory = OccludedPolicyFactory(policy_factory, held_transform(reference))
         rows += evaluate(factory, parts=[part], boards=[board], test_cases=list(test_cases), trials=int(trials),
                          seed=int(seed), env_kwargs=env_kwargs, progress=progress, workers=workers,
-                         method_name=method if not keys else f"{method}, {condition} held")
+                         method_name=method if not condition.keys else f"{method}, {name} held")
     return rows
 
 

@@ -11,6 +11,7 @@ from tensordict import TensorDict
 from peginsert.pipelines.evaluation import InstantiatePolicyFactory
 from peginsert.pipelines.occlusion import (
     CONDITIONS,
+    HeldAtReset,
     HeldObservation,
     OccludedPolicy,
     evaluate_occluded,
@@ -32,6 +33,21 @@ def test_held_observation_replaces_only_its_key_and_broadcasts():
     assert torch.equal(out["wrench"], value.expand(4, 6)) and torch.equal(out["pose"], pose)
     with pytest.raises(ValueError, match=r"wrench: observation shape \(4, 3\)"):
         HeldObservation("wrench", value)(TensorDict({"wrench": torch.zeros(4, 3)}, batch_size=[4]))
+
+
+def test_held_at_reset_keeps_each_episodes_first_reading():
+    held = HeldAtReset("camera_0")
+
+    def step(value, init):
+        td = TensorDict({"camera_0": torch.full((2, 2, 3), float(value)), "is_init": torch.tensor([init])}, [])
+        return held(td)["camera_0"]
+
+    with pytest.raises(RuntimeError, match="must be a reset one"):
+        step(1, False)
+    assert [float(step(v, i).unique()) for v, i in ((1, True), (2, False), (3, False), (4, True), (5, False))] == \
+        [1, 1, 1, 4, 4]
+    with pytest.raises(KeyError, match="needs 'is_init'"):
+        held(TensorDict({"camera_0": torch.zeros(2, 2, 3)}, []))
 
 
 def test_occluded_policy_sees_the_held_reading_and_leaves_the_live_one_to_the_harness():
