@@ -132,9 +132,9 @@ results-perception-probe-frozen: setup
 	$(PY) scripts/perception_probe.py --variants --frozen $(PROBE_RUNS) --spread-temperatures 1 0.3 0.1 0.03 \
 		--eval-at 100 250 500 1000 1500 --threads 1 --out results/perception_probe_frozen --no-progress
 # Sensor occlusion (scripts/occlusion_eval.py): trained ch4 runs (checkpoints under outputs/) on their training case,
-# TC1, with the cameras, the wrench, both, or the pose held at a reference episode's reset reading. Resumes.
-OCCLUSION_RUNS ?= outputs/experiments/sac_cpu_realistic_ch4/seed0 outputs/experiments/drq_cpu_realistic/seed0 \
-	outputs/experiments/mvdeepmdp_cpu_realistic/seed0
+# TC1, with the cameras, the wrench, both, or the pose held at a reference episode's reset reading, or the cameras
+# at each episode's own first frame (cameras_frozen). Resumes. Add runs: OCCLUSION_RUNS="outputs/experiments/<exp>/seed0 ...".
+OCCLUSION_RUNS ?= outputs/experiments/sac_cpu_realistic_ch4/seed0
 OCCLUSION_TRIALS ?= 30
 results-occlusion: setup
 	$(PY) scripts/occlusion_eval.py $(OCCLUSION_RUNS) --trials $(OCCLUSION_TRIALS) --out results/occlusion --no-progress

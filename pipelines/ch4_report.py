@@ -310,6 +310,18 @@ def _probe_section(results_root: str | Path) -> list[str]:
     return lines
 
 
+
+def _occlusion_section(results_root: str | Path) -> list[str]:
+    """`make results-occlusion` beside the probes: what a trained run's success rests on, sensor by sensor."""
+    from peginsert.pipelines.evaluation import load_rows
+    from peginsert.pipelines.occlusion import occlusion_markdown
+
+    path = Path(results_root) / "occlusion" / "eval.csv"
+    if not path.exists():
+        return ["## Sensor occlusion", "", "Not run yet (`make results-occlusion`).", ""]
+    return [occlusion_markdown(load_rows(path), heading="##"), "", "![occlusion](../occlusion/occlusion.png)", ""]
+
+
 def load_separation(results_root: str | Path, experiment: str) -> dict[str, float]:
     """``{seed folder: part silhouette of its latents}`` (``latents/separation.csv``, scripts/dump_latents.py)."""
 
@@ -399,7 +411,7 @@ def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2
                  if (h := load_histories(results_root, e))}
     summary["budget"] = {label: {seed: {str(u): success_at_updates(h, u) for u in BUDGET_UPDATES}
                                  for seed, h in by_seed.items()} for label, by_seed in histories.items()}
-    lines += _budget_section(histories) + _probe_section(results_root)
+    lines += _budget_section(histories) + _probe_section(results_root) + _occlusion_section(results_root)
     adaptation = {m: a for m, e in experiments.items() if (a := load_adaptation(results_root, e))}
     summary["adaptation"] = adaptation
     lines += _adaptation_section(adaptation, out_dir)

@@ -32,7 +32,7 @@ from torchrl.envs import Compose, Transform
 from peginsert.envs import make_env
 
 __all__ = ["CONDITIONS", "REFERENCE_SEED", "Condition", "HeldAtReset", "HeldObservation", "OccludedPolicy", "OccludedPolicyFactory",
-           "evaluate_occluded", "held_transform", "plot_occlusion", "reference_observation", "split_method",
+           "evaluate_occluded", "held_transform", "occlusion_markdown", "plot_occlusion", "reference_observation", "split_method",
            "wilson_interval", "write_occlusion_markdown"]
 
 @dataclass(frozen=True)
@@ -192,15 +192,16 @@ def _table(rows: Sequence[Mapping[str, Any]]) -> tuple[list[str], list[str], dic
     return runs, conditions, cells
 
 
-def write_occlusion_markdown(rows: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
+def occlusion_markdown(rows: Sequence[Mapping[str, Any]], heading: str = "#") -> str:
     """Per test case: success % [95 % Wilson interval] per run (rows) and held sensor (columns)."""
     runs, conditions, cells = _table(rows)
-    out = ["# Sensor occlusion", "",
-           "Success rate [%] and its 95 % Wilson interval with the named sensors held at a reference reading "
-           "(`scripts/occlusion_eval.py`, `peginsert.pipelines.occlusion`); `none` is the live policy.", ""]
+    out = [f"{heading} Sensor occlusion", "",
+           "Success rate [%] and its 95 % Wilson interval with the named sensors held (`scripts/occlusion_eval.py`, "
+           "`peginsert.pipelines.occlusion`): `none` is the live policy, `<sensor> held` a reference episode's reset "
+           "reading, `cameras_frozen held` each episode's own first frame.", ""]
     for tc in sorted({tc for _, _, tc in cells}):
         trials = sorted({int(r["trials"]) for (_, _, t), r in cells.items() if t == tc})
-        out += [f"## Test case {tc} ({', '.join(map(str, trials))} trials)", "",
+        out += [f"{heading}# Test case {tc} ({', '.join(map(str, trials))} trials)", "",
                 "| run | " + " | ".join(f"{c} held" if c != "none" else "none" for c in conditions) + " |",
                 "|---" * (len(conditions) + 1) + "|"]
         for run in runs:
@@ -214,9 +215,13 @@ def write_occlusion_markdown(rows: Sequence[Mapping[str, Any]], path: str | Path
                 line.append(f"{100 * r['success_rate']:.0f} [{100 * low:.0f}-{100 * high:.0f}]")
             out.append(f"| {run} | " + " | ".join(line) + " |")
         out.append("")
+    return "\n".join(out)
+
+
+def write_occlusion_markdown(rows: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(out))
+    path.write_text(occlusion_markdown(rows))
     return path
 
 

@@ -18,6 +18,7 @@ from peginsert.pipelines.ch4_report import (
     write_report,
 )
 from peginsert.pipelines.evaluation import write_csv
+from peginsert.pipelines.occlusion import wilson_interval
 from peginsert.pipelines.transfer import SCENARIOS, THESIS_TABLES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -75,6 +76,8 @@ def report(tmp_path_factory):
                                      "cameras,100,0.5,0.3,0.4,1.5,30\n")
     (probe / "summary.json").write_text(json.dumps({"pose_floor": {"rmse_x_mm": 1.1547, "rmse_y_mm": 1.1547,
                                                                    "rmse_yaw_deg": 1.7321}}))
+    write_csv([_row("sac_cpu (seed0)", "part1", "pcb1", 1.0, 0), _row("sac_cpu (seed0), cameras held", "part1", "pcb1",
+                                                                      0.0, 0)], root / "occlusion" / "eval.csv")
     out = root / "chapter4"
     summary = write_report(root, out, reps=100)
     return root, out, summary
@@ -167,6 +170,15 @@ def test_probe_table_gives_per_axis_xy_and_yaw_rmse_against_the_pose_floor(repor
     assert "`results/perception_probe/`: end to end" in md and "perception_probe_frozen" not in md
     write_report(tmp_path, tmp_path / "chapter4", reps=10)
     assert "Not run yet (`make results-perception-probe`)." in (tmp_path / "chapter4" / "report.md").read_text()
+
+
+def test_occlusion_section_shows_success_per_held_sensor(report, tmp_path):
+    md = (report[1] / "report.md").read_text()
+    trials = _row("x", "part1", "pcb1", 1.0, 0)["trials"]
+    assert "## Sensor occlusion" in md and "| run | none | cameras held |" in md
+    assert f"| sac_cpu (seed0) | 100 [{100 * wilson_interval(trials, trials)[0]:.0f}-100] | 0 [0-" in md
+    write_report(tmp_path, tmp_path / "chapter4", reps=10)
+    assert "Not run yet (`make results-occlusion`)." in (tmp_path / "chapter4" / "report.md").read_text()
 
 
 def test_budget_table_reads_success_at_matched_update_counts(report):
