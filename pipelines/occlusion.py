@@ -236,7 +236,7 @@ def plot_occlusion(rows: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
     runs, conditions, cells = _table(rows)
     tc = min(t for _, _, t in cells)
     width = 0.8 / max(1, len(conditions))
-    fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(runs), 3.2))
+    fig, ax = plt.subplots(figsize=(3.5 + 0.45 * len(runs) * len(conditions), 3.2))
     for j, c in enumerate(conditions):
         x, y, err = [], [], [[], []]
         for i, run in enumerate(runs):
@@ -252,7 +252,7 @@ def plot_occlusion(rows: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
     ax.set_xticks(range(len(runs)), runs, fontsize=8)
     ax.set_ylabel(f"success, test case {tc} [%]")
     ax.set_ylim(0, 105)
-    ax.legend(fontsize=7, ncol=min(len(conditions), 3))
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
