@@ -30,6 +30,7 @@ from torch import nn
 from torchrl.envs import Compose, Transform
 
 from peginsert.envs import make_env
+from peginsert.envs.task import CAMERAS
 
 __all__ = ["CONDITIONS", "REFERENCE_SEED", "Condition", "HeldAtReset", "HeldObservation", "OccludedPolicy", "OccludedPolicyFactory",
            "evaluate_occluded", "held_transform", "occlusion_markdown", "plot_occlusion", "reference_observation", "split_method",
@@ -41,7 +42,6 @@ class Condition:
     source: str = "reference"   # "reference": a reference episode's reset reading; "episode": this episode's
 
 
-CAMERAS = ("camera_0", "camera_1")
 #: condition name -> held keys and reading ("none": the live policy)
 CONDITIONS: dict[str, Condition] = {
     "none": Condition(()),
