@@ -29,6 +29,7 @@ from peginsert.pipelines.adaptation import (  # noqa: E402
     write_adaptation_report,
 )
 from peginsert.pipelines.evaluation import load_rows  # noqa: E402
+from peginsert.pipelines.offpolicy import TrainingInterrupted  # noqa: E402
 from peginsert.pipelines.transfer import load_run_config  # noqa: E402
 
 
@@ -81,6 +82,10 @@ def main(argv=None) -> int:
     except (FileNotFoundError, KeyError, ValueError) as err:
         print(f"adapt: {err}", file=sys.stderr)
         return 2
+    except TrainingInterrupted as stop:  # SIGTERM/SIGINT: the part's checkpoint is saved; rerunning resumes it
+        print(f"adapt: {stop}; rerun the same command to continue (finished parts are not repeated)",
+              file=sys.stderr, flush=True)
+        return stop.exit_code
     print(write_adaptation_report(out, results, zero_shot_rates(args.run), str(cfg.pipeline.name)).read_text())
     return 0
 

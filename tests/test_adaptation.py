@@ -103,6 +103,22 @@ def test_finetune_starts_from_the_trained_weights_and_stops_after_its_episodes(t
     assert (tmp_path / "adaptation.png").stat().st_size > 0
 
 
+def test_adapt_script_stopped_by_sigterm_exits_143_and_says_how_to_resume(trained, tmp_path, monkeypatch, capsys):
+    from peginsert.pipelines.offpolicy import TrainingInterrupted
+
+    _, run = trained
+
+    def stopped(run, part, out_dir, **kwargs):
+        raise TrainingInterrupted(15, checkpoint=out_dir / "checkpoints" / "last.pt", saved=True, env_steps=42)
+
+    main = runpy.run_path(str(ROOT / "scripts" / "adapt.py"), run_name="adapt_script")["main"]
+    monkeypatch.setitem(main.__globals__, "finetune", stopped)
+    assert main([str(run), "--parts", "part3", "--episodes", "1", "--trials", "1", "--out", str(tmp_path),
+                 "--no-progress"]) == 143
+    err = capsys.readouterr().err
+    assert "SIGTERM stopped training at env step 42; checkpoint saved to" in err and "rerun the same command" in err
+
+
 def test_pad_adapts_its_encoder_without_reward_then_evaluates(trained, tmp_path):
     with pytest.raises(ValueError, match="needs a PAD run"):
         pad_adapt(trained[1], "part2", tmp_path / "nope", steps=1, trials=1)
