@@ -32,9 +32,10 @@ from torchrl.envs import Compose, Transform
 from peginsert.envs import make_env
 from peginsert.envs.task import CAMERAS
 
-__all__ = ["CONDITIONS", "REFERENCE_SEED", "Condition", "HeldAtReset", "HeldObservation", "OccludedPolicy", "OccludedPolicyFactory",
-           "evaluate_occluded", "held_transform", "occlusion_markdown", "plot_occlusion", "reference_observation", "split_method",
-           "wilson_interval", "write_occlusion_markdown"]
+__all__ = ["CONDITIONS", "REFERENCE_SEED", "Condition", "HeldAtReset", "HeldObservation", "OccludedPolicy",
+           "OccludedPolicyFactory", "evaluate_occluded", "held_transform", "occlusion_markdown", "plot_occlusion",
+           "reference_observation", "split_method", "wilson_interval", "write_occlusion_markdown"]
+
 
 @dataclass(frozen=True)
 class Condition:
@@ -70,7 +71,6 @@ class HeldObservation(Transform):
         return self.value.to(observation.device, observation.dtype).expand_as(observation).clone()
 
 
-
 class HeldAtReset(Transform):
     """Replaces `key` by its reading at the episode's first step (where the env's `InitTracker` sets
     `is_init`): a sensor that froze after the reset. Stateful: it must see an episode's steps in order. It needs
@@ -95,6 +95,7 @@ class HeldAtReset(Transform):
             self.held = observation.clone()
         self.held = torch.where(start, observation, self.held)
         return tensordict.set(key, self.held.clone())
+
 
 def reference_observation(keys: Sequence[str], *, part: str, board: str | None, test_case: int = 1,
                           seed: int = REFERENCE_SEED, env_kwargs: Mapping[str, Any] | None = None) -> dict[str, torch.Tensor]:
@@ -165,7 +166,6 @@ def evaluate_occluded(policy_factory, conditions: Sequence[str], *, part: str, b
                          seed=int(seed), env_kwargs=env_kwargs, progress=progress, workers=workers,
                          method_name=method if not condition.keys else f"{method}, {name} held")
     return rows
-
 
 
 # --- reporting ------------------------------------------------------------------------------------------
