@@ -134,10 +134,14 @@ results-perception-probe-frozen: setup
 # Sensor occlusion (scripts/occlusion_eval.py): trained ch4 runs (checkpoints under outputs/) on their training case,
 # TC1, with the cameras, the wrench, both, or the pose held at a reference episode's reset reading, or the cameras
 # at each episode's own first frame (cameras_frozen). Resumes. Add runs: OCCLUSION_RUNS="outputs/experiments/<exp>/seed0 ...".
+# The committed DrQ row: make results-occlusion OCCLUSION_RUNS=outputs/experiments/drq_cpu_realistic/seed0 \
+#   OCCLUSION_CONDITIONS="none cameras"
 OCCLUSION_RUNS ?= outputs/experiments/sac_cpu_realistic_ch4/seed0
+OCCLUSION_CONDITIONS ?= none cameras cameras_frozen wrench cameras+wrench pose
 OCCLUSION_TRIALS ?= 30
 results-occlusion: setup
-	$(PY) scripts/occlusion_eval.py $(OCCLUSION_RUNS) --trials $(OCCLUSION_TRIALS) --out results/occlusion --no-progress
+	$(PY) scripts/occlusion_eval.py $(OCCLUSION_RUNS) --conditions $(OCCLUSION_CONDITIONS) --trials $(OCCLUSION_TRIALS) \
+		--out results/occlusion --no-progress
 readme: setup
 	$(PY) scripts/readme_tables.py
 # Fig. 3.12 / 3.14 / 3.15 for one seed of each trained experiment (thesis: TC7 disturbance, z_init 40 mm).
