@@ -310,10 +310,8 @@ def _probe_section(results_root: str | Path) -> list[str]:
     return lines
 
 
-
 def _occlusion_section(results_root: str | Path) -> list[str]:
     """`make results-occlusion` beside the probes: what a trained run's success rests on, sensor by sensor."""
-    from peginsert.pipelines.evaluation import load_rows
     from peginsert.pipelines.occlusion import occlusion_markdown
 
     path = Path(results_root) / "occlusion" / "eval.csv"

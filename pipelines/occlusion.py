@@ -33,7 +33,7 @@ from peginsert.envs import make_env
 from peginsert.envs.task import CAMERAS
 
 __all__ = ["CONDITIONS", "REFERENCE_SEED", "Condition", "HeldAtReset", "HeldObservation", "OccludedPolicy",
-           "OccludedPolicyFactory", "evaluate_occluded", "held_transform", "occlusion_markdown", "plot_occlusion",
+           "OccludedPolicyFactory", "condition_label", "evaluate_occluded", "held_transform", "occlusion_markdown", "plot_occlusion",
            "reference_observation", "split_method", "wilson_interval", "write_occlusion_markdown"]
 
 
@@ -164,11 +164,16 @@ def evaluate_occluded(policy_factory, conditions: Sequence[str], *, part: str, b
             factory = OccludedPolicyFactory(policy_factory, held_transform(reference))
         rows += evaluate(factory, parts=[part], boards=[board], test_cases=list(test_cases), trials=int(trials),
                          seed=int(seed), env_kwargs=env_kwargs, progress=progress, workers=workers,
-                         method_name=method if not condition.keys else f"{method}, {name} held")
+                         method_name=condition_label(method, name))
     return rows
 
 
 # --- reporting ------------------------------------------------------------------------------------------
+def condition_label(method: str, condition: str) -> str:
+    """The `method` column of a condition's rows: "<method>, <condition> held", "<method>" for "none"."""
+    return method if not CONDITIONS[condition].keys else f"{method}, {condition} held"
+
+
 def split_method(method: str) -> tuple[str, str]:
     """("<run>", "<condition>") of a row's method ("<run>, <condition> held", or "<run>" for "none")."""
     for condition in CONDITIONS:
@@ -192,6 +197,13 @@ def _table(rows: Sequence[Mapping[str, Any]]) -> tuple[list[str], list[str], dic
     return runs, conditions, cells
 
 
+def _success_cell(row: Mapping[str, Any] | None) -> str:
+    if row is None:
+        return "-"
+    low, high = wilson_interval(row["successes"], row["trials"])
+    return f"{100 * row['success_rate']:.0f} [{100 * low:.0f}-{100 * high:.0f}]"
+
+
 def occlusion_markdown(rows: Sequence[Mapping[str, Any]], heading: str = "#") -> str:
     """Per test case: success % [95 % Wilson interval] per run (rows) and held sensor (columns)."""
     runs, conditions, cells = _table(rows)
@@ -205,15 +217,7 @@ def occlusion_markdown(rows: Sequence[Mapping[str, Any]], heading: str = "#") ->
                 "| run | " + " | ".join(f"{c} held" if c != "none" else "none" for c in conditions) + " |",
                 "|---" * (len(conditions) + 1) + "|"]
         for run in runs:
-            line = []
-            for c in conditions:
-                r = cells.get((run, c, tc))
-                if r is None:
-                    line.append("-")
-                    continue
-                low, high = wilson_interval(r["successes"], r["trials"])
-                line.append(f"{100 * r['success_rate']:.0f} [{100 * low:.0f}-{100 * high:.0f}]")
-            out.append(f"| {run} | " + " | ".join(line) + " |")
+            out.append(f"| {run} | " + " | ".join(_success_cell(cells.get((run, c, tc))) for c in conditions) + " |")
         out.append("")
     return "\n".join(out)
 
@@ -228,6 +232,8 @@ def write_occlusion_markdown(rows: Sequence[Mapping[str, Any]], path: str | Path
 def plot_occlusion(rows: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
     """Grouped bars (run x held sensor) of the first test case's success, with Wilson intervals."""
     import matplotlib
+
+    from peginsert.pipelines.eval_report import save_figure
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -253,9 +259,4 @@ def plot_occlusion(rows: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
     ax.set_ylabel(f"success, test case {tc} [%]")
     ax.set_ylim(0, 105)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

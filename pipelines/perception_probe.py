@@ -38,7 +38,7 @@ from tensordict import TensorDict
 from torch import nn
 
 __all__ = ["LABELS", "VARIANTS", "ProbeVariant", "camera_encoders_of", "collect", "embedding_spread", "fit", "frozen_features",
-           "load_or_collect", "pose_floor", "xy_rmse", "reinitialized", "run", "train_frozen_probe", "train_probe"]
+           "load_or_collect", "pose_floor", "reinitialized", "run", "train_frozen_probe", "train_probe", "xy_rmse"]
 
 CAMERAS = ("camera_0", "camera_1")
 LABELS = ("x_mm", "y_mm", "yaw_deg")  # the tool relative to the real board: what the pose does not show

@@ -18,7 +18,7 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control is imported by the env
 
-from peginsert.pipelines.occlusion import CONDITIONS, evaluate_occluded  # noqa: E402
+from peginsert.pipelines.occlusion import CONDITIONS, condition_label, evaluate_occluded  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -48,7 +48,7 @@ def main(argv=None) -> list[dict]:
         torch.set_num_threads(int(cfg.get("threads", 1)))
         method = f"{run_label(cfg)} ({Path(run).name})"
         done = {r["method"] for r in rows}
-        todo = [c for c in args.conditions if (method if c == "none" else f"{method}, {c} held") not in done]
+        todo = [c for c in args.conditions if condition_label(method, c) not in done]
         if not todo:
             print(f"{method}: every condition already in {out / 'eval.csv'}: skipped", flush=True)
             continue
