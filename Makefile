@@ -221,6 +221,12 @@ results-ch4-sac-protocol-probe: setup
 	$(EXPERIMENT) mvdeepmdp_cpu_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- $(MVDEEPMDP_CH4) \
 		fusion=gpoe uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 \
 		train.updates_per_batch=3
+# The same protocol for DrQ (2 mm / 3 deg, 3 updates per rollout, not its preset's 5 mm / 15 deg and 2): whether
+# the chapter-4 shortfall of an augmentation method is its protocol, with sac_cpu's recipe otherwise unchanged.
+.PHONY: results-ch4-drq-sac-protocol-probe
+results-ch4-drq-sac-protocol-probe: setup
+	$(EXPERIMENT) drq_cpu_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=drq_cpu \
+		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 train.updates_per_batch=3
 # Figs. 4.5 / 4.7 / 4.8: MVDeepMDP variants (the gPoE / none / independent member is results-ch4-mvdeepmdp),
 # each evaluated zero-shot on Table 4.2 (transferability); 3 seeds for the fusions, CH4_VARIANT_SEEDS (2) else.
 CH4_VARIANT_SEEDS ?= 0 1
