@@ -23,6 +23,8 @@ from tensordict.nn import NormalParamExtractor
 from torch import nn
 from torchrl.modules import MLP, ConvNet
 
+from peginsert.envs.mdp import CAMERA_KEYS, STATE_KEYS
+
 from .fusion import ln_silu_mlp
 from .transforms import PixelScale
 
@@ -213,8 +215,8 @@ def spec_features(observation_spec, key: str, *, image: bool = False) -> int:
 def make_multimodal_encoder(
     observation_spec,
     *,
-    image_keys: Sequence[str] = ("camera_0", "camera_1"),
-    state_keys: Sequence[str] = ("pose", "twist", "wrench"),
+    image_keys: Sequence[str] = CAMERA_KEYS,
+    state_keys: Sequence[str] = STATE_KEYS,
     image_channels: Sequence[int] = THESIS_IMAGE_CHANNELS,
     kernel_sizes: int | Sequence[int] = 3,
     strides: int | Sequence[int] = (2, 2, 2, 1),

@@ -48,6 +48,8 @@ from tensordict.nn.probabilistic import interaction_type
 from torch import nn
 from torch.distributions import Distribution, Independent, Normal
 
+from peginsert.envs.mdp import CAMERA_KEYS
+
 from .encoders import THESIS_IMAGE_CHANNELS, MultimodalEncoder, gaussian_head, make_multimodal_encoder
 from .fusion import GPoE, MoE, NaiveMean, PoE, UniformMixture, ln_silu_mlp
 
@@ -549,7 +551,7 @@ def make_mvdeepmdp(
     action_spec,
     *,
     fusion: str | nn.Module = "gpoe",
-    image_keys: Sequence[str] = ("camera_0", "camera_1"),
+    image_keys: Sequence[str] = CAMERA_KEYS,
     state_keys: Sequence[str] = ("pose", "twist", "wrench"),
     latent_dim: int = 128,
     embedding_dim: int = 128,

@@ -58,6 +58,8 @@ from tensordict import TensorDictBase
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictPrioritizedReplayBuffer
 from torchrl.data.replay_buffers.storages import Storage, TensorStorage
 
+from peginsert.envs.mdp import CAMERA_KEYS
+
 # --- TorchRL internals (torchrl 0.14.1) -----------------------------------------------------------------
 # The frame-once buffer needs what TorchRL's public API does not offer: the storage's column tensordict
 # (reads and writes of a column at arbitrary rows), priority leaves of exactly 0 (never-sampled rows) and
@@ -137,7 +139,7 @@ class FrameOncePrioritizedReplayBuffer(TensorDictPrioritizedReplayBuffer):
     def __init__(
         self,
         *,
-        image_keys: Sequence[str] = ("camera_0", "camera_1"),
+        image_keys: Sequence[str] = CAMERA_KEYS,
         capacity: int = 50_000,
         alpha: float = 0.6,
         beta: float = 0.4,

@@ -37,6 +37,8 @@ from torch import nn
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
+from peginsert.envs.mdp import CAMERA_KEYS, STATE_KEYS
+
 from .encoders import THESIS_IMAGE_CHANNELS, ProjectedEncoder, make_multimodal_encoder, spec_features
 from .offpolicy_update import (
     CriticView,
@@ -135,8 +137,8 @@ def make_sac_modules(
     observation_spec,
     action_spec,
     *,
-    image_keys: Sequence[str] = ("camera_0", "camera_1"),
-    state_keys: Sequence[str] = ("pose", "twist", "wrench"),
+    image_keys: Sequence[str] = CAMERA_KEYS,
+    state_keys: Sequence[str] = STATE_KEYS,
     image_channels: Sequence[int] = THESIS_IMAGE_CHANNELS,
     image_out: int = 128,
     state_out: int = 64,

@@ -32,6 +32,8 @@ from torchrl.data import Bounded, Composite, TensorSpec
 from torchrl.envs.transforms import CatTensors, Compose, ObservationTransform, Transform, UnaryTransform
 from torchrl.envs.utils import make_composite_from_td
 
+from peginsert.envs.mdp import STATE_KEYS
+
 __all__ = [
     "ImageDownsample",
     "PixelScale",
@@ -370,7 +372,7 @@ class StateGrouping(Compose):
     def __init__(
         self,
         mode: str,
-        in_keys: Sequence[NestedKey] = ("pose", "twist", "wrench"),
+        in_keys: Sequence[NestedKey] = STATE_KEYS,
         out_key: NestedKey = "state",
         *,
         del_keys: bool = True,

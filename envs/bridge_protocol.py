@@ -26,13 +26,15 @@ from typing import Any
 import numpy as np
 from defusedxml.xmlrpc import DefusedExpatParser
 
+from peginsert.envs.mdp import CAMERA_KEYS
+
 METHODS = ("execute_trajectory", "execute_action", "get_observation", "command_gripper")
 FRAMES = ("target", "grasp")
 GRIPPER_COMMANDS = ("open", "close")
 # get_observation fields: the MDP's observation, the robot's own (noise-free) pose in the target frame that
 # the desired pose is computed from, and the cell's seated check; `true_pose` only from a simulated cell.
 STATE_FIELDS = ("pose", "twist", "wrench")
-CAMERA_FIELDS = ("camera_0", "camera_1")
+CAMERA_FIELDS = CAMERA_KEYS
 ARRAY_FIELDS = (*STATE_FIELDS, *CAMERA_FIELDS, "robot_pose", "true_pose")
 OBSERVATION_FIELDS = (*ARRAY_FIELDS, "pins_in_holes", "cell")
 

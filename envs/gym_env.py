@@ -21,6 +21,7 @@ from peginsert.envs.factory import (
     make_settings,
     use_headless_rendering,
 )
+from peginsert.envs.mdp import CAMERA_KEYS
 from peginsert.envs.registration import ENV_ID  # noqa: F401  (re-exported)
 
 
@@ -56,7 +57,7 @@ class InsertionGymEnv(gymnasium.Env):
         self.render_mode = render_mode
         state = {k: spaces.Box(-np.inf, np.inf, (6,), np.float32) for k in ("pose", "twist", "wrench")}
         if pixels:
-            for k in ("camera_0", "camera_1"):
+            for k in CAMERA_KEYS:
                 state[k] = spaces.Box(0, 255, (*self.settings.image_shape, 3), np.uint8)
         self.observation_space = spaces.Dict(state)
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)

@@ -18,6 +18,11 @@ import numpy as np
 
 from peginsert.envs.poses import euler_to_mat, mat_to_euler
 
+# The observation's keys (Table 3.1): the two wrist cameras and the proprioceptive / force state, in the order
+# every encoder and buffer uses by default.
+CAMERA_KEYS: tuple[str, ...] = ("camera_0", "camera_1")
+STATE_KEYS: tuple[str, ...] = ("pose", "twist", "wrench")
+
 # Table 3.2: (l_xy mm, l_psi deg).
 TEST_CASES: dict[int, tuple[float, float]] = {
     1: (0.0, 0.0), 2: (5.0, 0.0), 3: (10.0, 0.0), 4: (0.0, 7.0), 5: (0.0, 15.0), 6: (5.0, 7.0), 7: (10.0, 15.0),

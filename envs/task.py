@@ -12,14 +12,13 @@ import numpy as np
 from dm_control.suite import base
 
 from peginsert.envs.board_geometry import Rect, pin_holes
-from peginsert.envs.mdp import InsertionMDP, Outcome, Pose, absolute_pose, relative_pose
+from peginsert.envs.mdp import CAMERA_KEYS, InsertionMDP, Outcome, Pose, absolute_pose, relative_pose
 from peginsert.envs.physics import InsertionPhysics
 from peginsert.envs.poses import euler_to_mat, mat_to_euler
 from peginsert.envs.specs import BoardSpec, PartSpec
 from peginsert.envs.uncertainty import EpisodeDraws, Uncertainty
 
 MM = 1e-3
-CAMERAS = ("camera_0", "camera_1")
 
 
 class InsertionTask(base.Task):
@@ -119,7 +118,7 @@ class InsertionTask(base.Task):
         obs["twist"] = self.observe_twist(physics)
         obs["wrench"] = self.observe_wrench(physics)
         if self.pixels:
-            for name in CAMERAS:
+            for name in CAMERA_KEYS:
                 obs[name] = self.observe_camera(physics, name)
         return obs
 

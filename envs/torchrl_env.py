@@ -16,9 +16,8 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from peginsert.envs.factory import EnvSettings, build_dm_env
-from peginsert.envs.task import CAMERAS
+from peginsert.envs.mdp import CAMERA_KEYS, STATE_KEYS
 
-STATE_KEYS = ("pose", "twist", "wrench")
 FLAG_KEYS = ("success", "unstable")
 
 
@@ -44,7 +43,7 @@ class InsertionEnv(EnvBase):
         )
         if settings.pixels:
             height, width = settings.image_shape
-            for key in CAMERAS:
+            for key in CAMERA_KEYS:
                 observation[key] = Bounded(0, 255, (height, width, 3), dtype=torch.uint8, device=self.device)
         for key in FLAG_KEYS:
             observation[key] = Categorical(2, (1,), dtype=torch.bool, device=self.device)

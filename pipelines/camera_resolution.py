@@ -35,10 +35,11 @@ from unittest import mock
 
 import numpy as np
 
+from peginsert.envs.mdp import CAMERA_KEYS
+
 __all__ = ["CameraSetting", "DEFAULT_ERRORS_MM", "DEFAULT_GRID", "camera_geometry", "fixed_target_error",
            "markdown_table", "measure_setting", "phase_correlation", "run", "summarize"]
 
-CAMERAS = ("camera_0", "camera_1")
 DEFAULT_ERRORS_MM = (0.0, 0.5, 1.0, 2.0)
 CHANGE_THRESHOLD = 8  # grey levels
 
@@ -187,16 +188,16 @@ def measure_setting(setting: CameraSetting, errors_mm=DEFAULT_ERRORS_MM, *, part
             with fixed_target_error((err, 0.0, 0.0)):
                 td = env.reset()
             np.testing.assert_allclose(task._draws.target_error, [err, 0.0, 0.0])
-            frames[err] = {cam: td[cam].numpy().copy() for cam in CAMERAS}
+            frames[err] = {cam: td[cam].numpy().copy() for cam in CAMERA_KEYS}
             masks[err] = {}
-            for cam in CAMERAS:
+            for cam in CAMERA_KEYS:
                 seg = physics.render(size, size, camera_id=cam, segmentation=True)[..., 0]
                 geom_body = np.where(seg >= 0, physics.model.geom_bodyid[np.clip(seg, 0, None)], -1)
                 masks[err][cam] = geom_body == board_body
             if err == 0.0:
-                geometry = {cam: camera_geometry(physics, task.target_pos, cam, size, size) for cam in CAMERAS}
+                geometry = {cam: camera_geometry(physics, task.target_pos, cam, size, size) for cam in CAMERA_KEYS}
         render_ms = {}
-        for cam in CAMERAS:
+        for cam in CAMERA_KEYS:
             physics.render(size, size, camera_id=cam)  # warm-up
             t0 = time.perf_counter()
             for _ in range(timing_renders):
@@ -207,7 +208,7 @@ def measure_setting(setting: CameraSetting, errors_mm=DEFAULT_ERRORS_MM, *, part
 
     rows = []
     for err in errors_mm:
-        for cam in CAMERAS:
+        for cam in CAMERA_KEYS:
             a, b = grey(frames[0.0][cam]), grey(frames[err][cam])
             dy, dx, peak = phase_correlation(a, b)
             keep = masks[0.0][cam] & masks[err][cam]
@@ -287,7 +288,7 @@ def frame_grid_png(results: list[dict], path: Path, error_mm: float = 2.0, tile:
         if error_mm not in res["frames"] or 0.0 not in res["frames"]:
             continue
         tiles = []
-        for cam in CAMERAS:
+        for cam in CAMERA_KEYS:
             a, b = res["frames"][0.0][cam], res["frames"][error_mm][cam]
             diff = np.clip(np.abs(grey(b) - grey(a)) * 4, 0, 255).astype(np.uint8)
             for img in (a, b, np.repeat(diff[..., None], 3, axis=2)):
@@ -305,7 +306,7 @@ def frame_grid_png(results: list[dict], path: Path, error_mm: float = 2.0, tile:
         return
     header = Image.new("RGB", (rows[0].shape[1], 16), "white")
     draw = ImageDraw.Draw(header)
-    for i, cam in enumerate(CAMERAS):
+    for i, cam in enumerate(CAMERA_KEYS):
         x0 = label_w + i * (3 * tile + 6)
         for j, text in enumerate(("0 mm", f"{error_mm:g} mm in x", "|diff| x4")):
             draw.text((x0 + j * tile + 4, 2), f"{cam}: {text}" if j == 0 else text, fill="black")

@@ -30,6 +30,7 @@ from torch import nn
 from peginsert.components.mvdeepmdp import MVDeepMDP
 from peginsert.components.offpolicy_update import OffPolicyUpdater
 from peginsert.components.transforms import StateGrouping
+from peginsert.envs.mdp import STATE_KEYS
 from peginsert.pipelines.checkpoint import load_checkpoint
 from peginsert.pipelines.collection import make_collector
 from peginsert.pipelines.env_factory import EvalPolicy, eval_transform
@@ -40,8 +41,6 @@ from peginsert.pipelines.sac import run_and_report, seed_everything
 
 __all__ = ["EvalPolicy", "build", "build_agent", "load_policy", "make_env_factory", "make_state_transform",
            "train"]
-
-STATE_KEYS = ("pose", "twist", "wrench")
 
 
 # --- env side -----------------------------------------------------------------------------------------

@@ -24,14 +24,14 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, Unbounded
 
+from peginsert.envs.mdp import CAMERA_KEYS, STATE_KEYS
+
 from ..components.elbo_loss import make_mvdeepmdp_updater
 from ..components.encoders import CPU_IMAGE_CHANNELS, THESIS_IMAGE_CHANNELS
 from ..components.mvdeepmdp import make_mvdeepmdp
 
 __all__ = ["measure_mvdeepmdp_update_time", "synthetic_batch", "synthetic_specs"]
 
-IMAGE_KEYS = ("camera_0", "camera_1")
-STATE_KEYS = ("pose", "twist", "wrench")
 
 
 def synthetic_specs(image_size: int = 64) -> tuple[Composite, Bounded]:
@@ -39,7 +39,7 @@ def synthetic_specs(image_size: int = 64) -> tuple[Composite, Bounded]:
     obs.update(
         {
             k: Bounded(low=0, high=255, shape=(image_size, image_size, 3), dtype=torch.uint8)
-            for k in IMAGE_KEYS
+            for k in CAMERA_KEYS
         }
     )
     return Composite(obs), Bounded(low=-1.0, high=1.0, shape=(4,))
@@ -108,7 +108,7 @@ def measure_mvdeepmdp_update_time(
         modules = make_sac_modules(
             obs_spec,
             act_spec,
-            image_keys=IMAGE_KEYS,
+            image_keys=CAMERA_KEYS,
             state_keys=STATE_KEYS,
             image_channels=image_channels,
             device=device,

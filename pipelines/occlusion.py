@@ -30,7 +30,7 @@ from torch import nn
 from torchrl.envs import Compose, Transform
 
 from peginsert.envs import make_env
-from peginsert.envs.task import CAMERAS
+from peginsert.envs.mdp import CAMERA_KEYS
 
 __all__ = ["CONDITIONS", "REFERENCE_SEED", "Condition", "HeldAtReset", "HeldObservation", "OccludedPolicy",
            "OccludedPolicyFactory", "condition_label", "evaluate_occluded", "held_transform", "occlusion_markdown", "plot_occlusion",
@@ -46,10 +46,10 @@ class Condition:
 #: condition name -> held keys and reading ("none": the live policy)
 CONDITIONS: dict[str, Condition] = {
     "none": Condition(()),
-    "cameras": Condition(CAMERAS),
-    "cameras_frozen": Condition(CAMERAS, "episode"),
+    "cameras": Condition(CAMERA_KEYS),
+    "cameras_frozen": Condition(CAMERA_KEYS, "episode"),
     "wrench": Condition(("wrench",)),
-    "cameras+wrench": Condition((*CAMERAS, "wrench")),
+    "cameras+wrench": Condition((*CAMERA_KEYS, "wrench")),
     "pose": Condition(("pose",)),
 }
 # evaluation trial seeds are 31-bit hashes (`trial_seed`); one fixed value for the reference episode

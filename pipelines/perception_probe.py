@@ -37,10 +37,11 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
+from peginsert.envs.mdp import CAMERA_KEYS
+
 __all__ = ["LABELS", "VARIANTS", "ProbeVariant", "camera_encoders_of", "collect", "embedding_spread", "fit", "frozen_features",
            "load_or_collect", "pose_floor", "reinitialized", "run", "train_frozen_probe", "train_probe", "xy_rmse"]
 
-CAMERAS = ("camera_0", "camera_1")
 LABELS = ("x_mm", "y_mm", "yaw_deg")  # the tool relative to the real board: what the pose does not show
 DEAD_STD = 1e-3  # an embedding dimension whose std over the frames is under this is reported as constant
 
@@ -74,13 +75,13 @@ def collect(env_kwargs: Mapping[str, Any], episodes: int, steps: int, *, seed: i
     env = make_env(seed=seed, **{**env_kwargs, "pixels": True})
     rng = np.random.default_rng(seed)
     low, high = env.action_spec.space.low.numpy(), env.action_spec.space.high.numpy()
-    rows: dict[str, list] = {k: [] for k in (*CAMERAS, "pose", "label", "episode")}
+    rows: dict[str, list] = {k: [] for k in (*CAMERA_KEYS, "pose", "label", "episode")}
 
     def record(td, episode):
         true = env.task.true_tool_pose(env.physics)
         rows["label"].append(np.array([true.position[0], true.position[1], true.rpy[2]], np.float32))
         rows["pose"].append(td["pose"].numpy().copy())
-        for cam in CAMERAS:
+        for cam in CAMERA_KEYS:
             rows[cam].append(td[cam].numpy().copy())
         rows["episode"].append(episode)
 
@@ -164,11 +165,11 @@ def train_probe(data: Mapping[str, np.ndarray], variant: ProbeVariant, *, eval_a
     from peginsert.components.encoders import make_multimodal_encoder
 
     torch.manual_seed(seed)
-    keys = [*(CAMERAS if variant.cameras else ()), *(("pose",) if variant.pose else ())]
+    keys = [*(CAMERA_KEYS if variant.cameras else ()), *(("pose",) if variant.pose else ())]
     tensors = TensorDict({k: torch.from_numpy(data[k]) for k in (*keys, "label")}, batch_size=[len(data["label"])])
-    encoder = make_multimodal_encoder(_observation_spec(data, keys), image_keys=CAMERAS if variant.cameras else (),
+    encoder = make_multimodal_encoder(_observation_spec(data, keys), image_keys=CAMERA_KEYS if variant.cameras else (),
                                       state_keys=("pose",) if variant.pose else (), image_channels=image_channels)
-    shift = RandomShift(variant.shift_pad, list(CAMERAS)) if variant.shift_pad and variant.cameras else None
+    shift = RandomShift(variant.shift_pad, list(CAMERA_KEYS)) if variant.shift_pad and variant.cameras else None
     return fit(_Regressor(encoder, keys, encoder.out_features), tensors, data["episode"], variant.name,
                eval_at=eval_at, augment=shift, seed=seed, **fit_kwargs)
 
@@ -183,10 +184,10 @@ def camera_encoders_of(run: str | Path) -> dict[str, nn.Module]:
     policy, _ = load_latent_policy(cfg, checkpoint)
     found: dict[str, nn.Module] = {}
     for module in policy.modules():
-        if isinstance(module, ModalityEncoder) and module.image and module.key in CAMERAS:
+        if isinstance(module, ModalityEncoder) and module.image and module.key in CAMERA_KEYS:
             found.setdefault(module.key, module)
-    if set(found) != set(CAMERAS):
-        raise ValueError(f"{run}: the policy has camera encoders for {sorted(found)}, the probe needs {list(CAMERAS)}")
+    if set(found) != set(CAMERA_KEYS):
+        raise ValueError(f"{run}: the policy has camera encoders for {sorted(found)}, the probe needs {list(CAMERA_KEYS)}")
     return found
 
 
@@ -194,7 +195,7 @@ def frozen_features(data: Mapping[str, np.ndarray], encoders: Mapping[str, nn.Mo
     """Both cameras' embeddings (each encoder's trunk output, before any Gaussian head), concatenated [N, F]."""
     parts = []
     with torch.no_grad():
-        for cam in CAMERAS:
+        for cam in CAMERA_KEYS:
             encoder = encoders[cam].eval()
             out = [encoder(torch.from_numpy(chunk)) for chunk in np.array_split(data[cam], max(1, len(data[cam]) // 256))]
             parts.append(torch.cat([o[-1] if isinstance(o, tuple) else o for o in out]))
@@ -238,16 +239,16 @@ def embedding_spread(data: Mapping[str, np.ndarray], temperatures: Sequence[floa
     from peginsert.components.encoders import make_multimodal_encoder
 
     rows = []
-    keys = [*CAMERAS, "pose"]
+    keys = [*CAMERA_KEYS, "pose"]
     for temperature in temperatures:
         torch.manual_seed(seed)
-        encoder = make_multimodal_encoder(_observation_spec(data, keys), image_keys=CAMERAS, state_keys=("pose",),
+        encoder = make_multimodal_encoder(_observation_spec(data, keys), image_keys=CAMERA_KEYS, state_keys=("pose",),
                                           image_channels=image_channels, keypoint_temperature=float(temperature))
         camera = encoder.encoders["camera_0"]
         with torch.no_grad():
             keypoints = camera.trunk[0](camera.pixel_scale(camera_0=torch.from_numpy(data["camera_0"])))
             pose = encoder.encoders["pose"](torch.from_numpy(data["pose"]))
-        cameras = frozen_features(data, {k: encoder.encoders[k] for k in CAMERAS})
+        cameras = frozen_features(data, {k: encoder.encoders[k] for k in CAMERA_KEYS})
         rows.append({"temperature": float(temperature), "keypoint_std": float(keypoints.std(0).mean()),
                      "camera_embedding_std": float(cameras.std(0).mean()),
                      "pose_embedding_std": float(pose.std(0).mean())})

@@ -20,10 +20,11 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-__all__ = ["SIDE_CAMERA", "VIDEO_FORMATS", "WRIST_CAMERAS", "EpisodeVideo", "VideoFile", "reserve_framebuffer",
+from peginsert.envs.mdp import CAMERA_KEYS
+
+__all__ = ["SIDE_CAMERA", "VIDEO_FORMATS", "EpisodeVideo", "VideoFile", "reserve_framebuffer",
            "resolve_video_format"]
 
-WRIST_CAMERAS = ("camera_0", "camera_1")
 SIDE_CAMERA = "side"
 VIDEO_FORMATS = ("auto", "mp4", "gif")
 
@@ -164,7 +165,7 @@ class EpisodeVideo:
 
     def render(self) -> torch.Tensor:
         """The current frame: uint8 [H, W, 3], camera_0 | camera_1 | side."""
-        views = [self.physics.render(*self.wrist_shape, camera_id=name) for name in WRIST_CAMERAS]
+        views = [self.physics.render(*self.wrist_shape, camera_id=name) for name in CAMERA_KEYS]
         views.append(self.physics.render(*self.side_shape, camera_id=SIDE_CAMERA))
         return torch.from_numpy(np.concatenate(views, axis=1))
 

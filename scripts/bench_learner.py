@@ -46,10 +46,9 @@ from torchrl.data import (
 
 from peginsert.components.encoders import CPU_IMAGE_CHANNELS, THESIS_IMAGE_CHANNELS
 from peginsert.components.sac import make_sac_modules, make_sac_updater
+from peginsert.envs.mdp import CAMERA_KEYS, STATE_KEYS
 
 CHANNEL_PRESETS = {"thesis": THESIS_IMAGE_CHANNELS, "cpu": CPU_IMAGE_CHANNELS}
-IMAGE_KEYS = ("camera_0", "camera_1")
-STATE_KEYS = ("pose", "twist", "wrench")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -70,7 +69,7 @@ class BenchContext:
 def synthetic_specs(image_size: int) -> tuple[Composite, object]:
     """The real env's observation/action specs (keys, shapes, dtypes), without building MuJoCo."""
     obs = {k: Unbounded(shape=(6,), dtype=torch.float32) for k in STATE_KEYS}
-    for k in IMAGE_KEYS:
+    for k in CAMERA_KEYS:
         obs[k] = Bounded(low=0, high=255, shape=(image_size, image_size, 3), dtype=torch.uint8)
     for k in ("success", "unstable"):
         obs[k] = Categorical(2, shape=(1,), dtype=torch.bool)
@@ -167,7 +166,7 @@ def _pixel_modules(ctx: BenchContext):
     return make_sac_modules(
         ctx.observation_spec,
         ctx.action_spec,
-        image_keys=IMAGE_KEYS,
+        image_keys=CAMERA_KEYS,
         state_keys=STATE_KEYS,
         image_channels=CHANNEL_PRESETS[ctx.args.channels],
         device=ctx.device,
@@ -227,7 +226,7 @@ def bench_mvdeepmdp_pixels(ctx: BenchContext) -> float:
         ctx.observation_spec,
         ctx.action_spec,
         fusion="gpoe",
-        image_keys=IMAGE_KEYS,
+        image_keys=CAMERA_KEYS,
         state_keys=STATE_KEYS,
         image_channels=CHANNEL_PRESETS[ctx.args.channels],
         device=ctx.device,

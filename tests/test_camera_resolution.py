@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 
+from peginsert.envs.mdp import CAMERA_KEYS
 from peginsert.pipelines import camera_resolution as cr
 
 TINY = cr.CameraSetting(image_size=32, fovy_deg=42.0, tilt_deg=30.0)
@@ -26,13 +27,13 @@ def tiny():
 
 def test_a_2_mm_error_shifts_the_board_and_0_mm_does_not(tiny):
     rows = tiny["rows"]
-    assert len(rows) == 4 and {r["camera"] for r in rows} == set(cr.CAMERAS)
+    assert len(rows) == 4 and {r["camera"] for r in rows} == set(CAMERA_KEYS)
     assert {r["error_mm"] for r in rows} == {0.0, 2.0}
     keys = {"setting", "image_size", "fovy_deg", "tilt_deg", "distance_mm", "camera", "error_mm", "mm_per_px_h",
             "mm_per_px_v", "mm_per_px_target_x", "pred_shift_x_px", "pc_shift_x_px", "pc_shift_px",
             "board_pc_shift_px", "frac_changed", "board_fraction", "render_ms"}
     assert keys <= set(rows[0])
-    for cam in cr.CAMERAS:
+    for cam in CAMERA_KEYS:
         zero = next(r for r in rows if r["camera"] == cam and r["error_mm"] == 0.0)
         two = next(r for r in rows if r["camera"] == cam and r["error_mm"] == 2.0)
         assert two["pc_shift_px"] > zero["pc_shift_px"] and two["board_pc_shift_px"] > zero["board_pc_shift_px"]
@@ -42,7 +43,7 @@ def test_a_2_mm_error_shifts_the_board_and_0_mm_does_not(tiny):
         assert two["render_ms"] > 0
     for err, frames in tiny["frames"].items():
         assert err in (0.0, 2.0)
-        for cam in cr.CAMERAS:
+        for cam in CAMERA_KEYS:
             assert frames[cam].shape == (32, 32, 3) and frames[cam].dtype == np.uint8
 
 
