@@ -221,6 +221,13 @@ results-ch4-sac-protocol-probe: setup
 	$(EXPERIMENT) mvdeepmdp_cpu_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- $(MVDEEPMDP_CH4) \
 		fusion=gpoe uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 \
 		train.updates_per_batch=3
+# Fifth probe: the same with the naive mean of the experts' means instead of gPoE, which gives each camera a fixed
+# 1/M share of the fused mean whatever its std or learned weight (gPoE moved its weight off the cameras).
+.PHONY: results-ch4-sac-protocol-naive-probe
+results-ch4-sac-protocol-naive-probe: setup
+	$(EXPERIMENT) mvdeepmdp_naive_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- $(MVDEEPMDP_CH4) \
+		fusion=naive uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 \
+		train.updates_per_batch=3
 # The same protocol for DrQ (2 mm / 3 deg, 3 updates per rollout, not its preset's 5 mm / 15 deg and 2): whether
 # the chapter-4 shortfall of an augmentation method is its protocol, with sac_cpu's recipe otherwise unchanged.
 .PHONY: results-ch4-drq-sac-protocol-probe

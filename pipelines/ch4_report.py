@@ -236,6 +236,7 @@ BUDGET_RUNS: dict[str, str] = {
     "MVDeepMDP, 3 updates per rollout": "mvdeepmdp_cpu_realistic_3updates",
     "MVDeepMDP, keypoint temperature 0.1": "mvdeepmdp_cpu_realistic_kp01",
     "MVDeepMDP, SAC's protocol (2 mm / 3 deg, 3 updates)": "mvdeepmdp_cpu_realistic_l2mm_3updates",
+    "MVDeepMDP naive mean, SAC's protocol": "mvdeepmdp_naive_realistic_l2mm_3updates",
     "DrQ, SAC's protocol (2 mm / 3 deg, 3 updates)": "drq_cpu_realistic_l2mm_3updates",
 }
 #: learner updates at which the budget table reads each run's rolling training success
