@@ -148,11 +148,15 @@ readme: setup
 # EXPERIMENTS_FIG: the trained experiments whose run outputs/experiments/<exp>/$(FIG_RUN) (its checkpoint) is drawn.
 EXPERIMENTS_FIG ?= sac_cpu_realistic sac_cpu_thesis
 FIG_RUN ?= seed0
+# Figs. 3.14 / 3.15 start 40 mm above the board (the thesis); FIG_Z_INIT_MM / FIG_DIR draw them from another height.
+FIG_Z_INIT_MM ?= 40
+FIG_DIR ?= figures
 results-ch3-figures: setup
 	$(PY) scripts/ch3_figures.py --out results/chapter3/figures --figures 3.12 --search-test-case 3 --no-progress
 	for exp in $(EXPERIMENTS_FIG); do \
-		$(PY) scripts/ch3_figures.py --out results/$$exp/figures --figures 3.14 3.15 \
-			--run outputs/experiments/$$exp/$(FIG_RUN) --episodes 100 --test-case 7 --z-init-mm 40 --no-progress || exit 1; done
+		$(PY) scripts/ch3_figures.py --out results/$$exp/$(FIG_DIR) --figures 3.14 3.15 \
+			--run outputs/experiments/$$exp/$(FIG_RUN) --episodes 100 --test-case 7 --z-init-mm $(FIG_Z_INIT_MM) \
+			--no-progress || exit 1; done
 # rliable aggregate over seeds x test cases (IQM / mean with 95 % stratified-bootstrap CIs, P(sac_cpu > method)).
 results-ch3-aggregate: setup
 	$(PY) scripts/aggregate_results.py --experiments baselines_realistic sac_state_realistic sac_cpu_realistic \

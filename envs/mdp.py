@@ -80,15 +80,23 @@ class Outcome(NamedTuple):
 
 class ZInitCurriculum:
     """Raise z_init from `start_mm` to `stop_mm` by `step_mm` after every `streak` consecutive successes
-    (thesis §3.5.1: 2 mm -> 30 mm after every 100 consecutive successes)."""
+    (thesis §3.5.1: 2 mm -> 30 mm after every 100 consecutive successes).
 
-    def __init__(self, start_mm: float = 2.0, stop_mm: float = 30.0, step_mm: float = 4.0, streak: int = 100):
+    `z_init_mm` / `consecutive` start it part-way (a resumed run: the state lives in the env process, which a
+    checkpoint does not hold; :meth:`replay` recomputes it from the finished episodes' successes)."""
+
+    def __init__(self, start_mm: float = 2.0, stop_mm: float = 30.0, step_mm: float = 4.0, streak: int = 100,
+                 z_init_mm: float | None = None, consecutive: int = 0):
         if not (0 < start_mm <= stop_mm and step_mm > 0 and streak >= 1):
             raise ValueError(f"curriculum needs 0 < start <= stop, step > 0, streak >= 1; got "
                              f"start={start_mm}, stop={stop_mm}, step={step_mm}, streak={streak}")
+        z_init_mm = start_mm if z_init_mm is None else float(z_init_mm)
+        if not (start_mm <= z_init_mm <= stop_mm and consecutive >= 0):
+            raise ValueError(f"curriculum state needs start <= z_init <= stop and consecutive >= 0; got "
+                             f"z_init={z_init_mm} in [{start_mm}, {stop_mm}], consecutive={consecutive}")
         self.start_mm, self.stop_mm, self.step_mm, self.streak = start_mm, stop_mm, step_mm, streak
-        self.z_init_mm = start_mm
-        self.consecutive = 0
+        self.z_init_mm = z_init_mm
+        self.consecutive = int(consecutive)
 
     def update(self, success: bool) -> float:
         """Record one finished episode; returns the z_init for the next one."""
@@ -97,6 +105,12 @@ class ZInitCurriculum:
             self.z_init_mm = min(self.z_init_mm + self.step_mm, self.stop_mm)
             self.consecutive = 0
         return self.z_init_mm
+
+    def replay(self, successes) -> ZInitCurriculum:
+        """:meth:`update` with each episode's success in order (exact for one env); returns self."""
+        for success in successes:
+            self.update(bool(success))
+        return self
 
     def state_dict(self) -> dict:
         return {"z_init_mm": self.z_init_mm, "consecutive": self.consecutive}

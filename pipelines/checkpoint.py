@@ -42,6 +42,7 @@ __all__ = [
     "CheckpointError",
     "save_checkpoint",
     "load_checkpoint",
+    "read_checkpoint_extra",
     "list_checkpoints",
     "get_rng_state",
     "set_rng_state",
@@ -380,3 +381,9 @@ def load_checkpoint(
         "extra": payload["extra"],
         "path": str(path),
     }
+
+
+def read_checkpoint_extra(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """The ``extra`` payload of a checkpoint, restoring nothing (what a pipeline needs before it builds the
+    objects that :func:`load_checkpoint` fills, e.g. the training episodes that set a resumed curriculum)."""
+    return dict(_read(_resolve(path), map_location)["extra"])

@@ -10,6 +10,7 @@ to their tensordicts before the policy, so a trained policy sees what it saw in 
 from __future__ import annotations
 
 import functools
+import logging
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -20,7 +21,10 @@ from tensordict.nn import InteractionType, set_interaction_type
 from torch import nn
 
 from peginsert.envs import make_env
+from peginsert.envs.mdp import ZInitCurriculum
 from peginsert.envs.uncertainty import UNCERTAINTY_FIELDS
+
+log = logging.getLogger(__name__)
 
 
 def make_transforms(transform_cfgs: Sequence[Mapping[str, Any]], extra: Sequence[nn.Module | None] = ()):
@@ -59,13 +63,37 @@ def env_transform_cfgs(cfg: DictConfig) -> list[dict]:
 
 
 def make_env_factory(cfg: DictConfig, extra_transforms: Sequence[Mapping[str, Any]] = (), *,
-                     seed: int | None = None):
-    """(env factory, make_env kwargs) of the training env: `cfg.env` + `cfg.env_transforms` + extras."""
+                     seed: int | None = None, episode_log: Sequence[Mapping[str, Any]] | None = None):
+    """(env factory, make_env kwargs) of the training env: `cfg.env` + `cfg.env_transforms` + extras.
+    `episode_log` (a resumed run's finished episodes) starts the z_init curriculum where the run left it."""
     env_kwargs = OmegaConf.to_container(cfg.env, resolve=True)
+    if episode_log and env_kwargs.get("curriculum"):
+        env_kwargs["curriculum"] = resumed_curriculum(env_kwargs["curriculum"], episode_log,
+                                                      num_actors=int((cfg.get("collector") or {}).get("num_actors", 1)))
     transforms = env_transform_cfgs(cfg) + [dict(t) for t in extra_transforms]
     factory = functools.partial(transformed_env, env_kwargs, transforms,
                                 seed=int(cfg.seed if seed is None else seed), device="cpu")
     return factory, env_kwargs
+
+
+def resumed_curriculum(curriculum: bool | Mapping[str, Any], episode_log: Sequence[Mapping[str, Any]], *,
+                       num_actors: int = 1) -> dict[str, Any]:
+    """The `make_env(curriculum=...)` mapping that continues a curriculum after `episode_log`'s episodes.
+
+    The curriculum lives in the actor's env, so a checkpoint cannot hold it; with one actor it is a function of
+    the episodes' successes in order, replayed here. With several, the log does not say which actor ran which
+    episode, so each actor's curriculum restarts (a warning says so)."""
+    settings = {} if curriculum is True else dict(curriculum)
+    settings.pop("z_init_mm", None)
+    settings.pop("consecutive", None)
+    if num_actors != 1:
+        log.warning(f"resuming with {num_actors} actors: the z_init curriculum restarts at its start, since the "
+                    f"episode log does not record which actor's curriculum each episode advanced")
+        return settings
+    state = ZInitCurriculum(**settings).replay(e["success"] for e in episode_log).state_dict()
+    log.info(f"z_init curriculum resumed at {state['z_init_mm']:g} mm ({state['consecutive']} consecutive "
+             f"successes) from {len(episode_log)} training episodes")
+    return {**settings, **state}
 
 
 def eval_transform(cfg: DictConfig, extra: Sequence[nn.Module | None] = ()):

@@ -37,7 +37,7 @@ from peginsert.pipelines.env_factory import EvalPolicy, eval_transform
 from peginsert.pipelines.env_factory import make_env_factory as shared_env_factory
 from peginsert.pipelines.loggers import RunLoggers
 from peginsert.pipelines.offpolicy import OffPolicyLoop
-from peginsert.pipelines.sac import run_and_report, seed_everything
+from peginsert.pipelines.sac import resumed_episode_log, run_and_report, seed_everything
 
 __all__ = ["EvalPolicy", "build", "build_agent", "load_policy", "make_env_factory", "make_state_transform",
            "train"]
@@ -54,13 +54,13 @@ def make_state_transform(cfg: DictConfig, *, del_keys: bool = True) -> StateGrou
     return StateGrouping(mode, in_keys=STATE_KEYS, out_key="state", del_keys=del_keys)
 
 
-def make_env_factory(cfg: DictConfig, *, seed: int | None = None):
+def make_env_factory(cfg: DictConfig, *, seed: int | None = None, episode_log: list[dict] | None = None):
     """(env factory, make_env kwargs): the shared training env with the §4.6 state processing appended."""
     sp = cfg.get("state_processing") or {"mode": "independent"}
     mode = str(sp["mode"])
     extra = [] if mode == "independent" else [{"_target_": "peginsert.components.transforms.StateGrouping",
                                                "mode": mode, "in_keys": list(STATE_KEYS), "out_key": "state"}]
-    return shared_env_factory(cfg, extra, seed=seed)
+    return shared_env_factory(cfg, extra, seed=seed, episode_log=episode_log)
 
 
 # --- model + updater ----------------------------------------------------------------------------------
@@ -91,7 +91,7 @@ def build(cfg: DictConfig, run_dir: Path):
     """(model, updater, learner loop, env kwargs) from `cfg`; the loop holds collector and buffer."""
     torch.set_num_threads(int(cfg.threads))
     seed_everything(int(cfg.seed))
-    env_factory, env_kwargs = make_env_factory(cfg)
+    env_factory, env_kwargs = make_env_factory(cfg, episode_log=resumed_episode_log(cfg, run_dir))
     probe = env_factory()
     model, updater = build_agent(cfg, probe.observation_spec, probe.action_spec)
     probe.close()

@@ -88,6 +88,11 @@ class _Stop(BaseException):
         self.signum, self.save = signum, save
 
 
+def last_checkpoint_path(run_dir: str | Path) -> Path:
+    """Where a run's learner loop keeps its latest checkpoint."""
+    return Path(run_dir) / "checkpoints" / "last.pt"
+
+
 class OffPolicyLoop:
     """Runs collection and learning; holds the counters a checkpoint needs to resume."""
 
@@ -137,7 +142,7 @@ class OffPolicyLoop:
     # --- checkpoints --------------------------------------------------------------------------------
     @property
     def checkpoint_path(self) -> Path:
-        return self.run_dir / "checkpoints" / "last.pt"
+        return last_checkpoint_path(self.run_dir)
 
     def _optimizers(self) -> dict:
         return {f"{name}_optimizer": opt for name, opt in self.updater.optimizers.items()}

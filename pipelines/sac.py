@@ -28,7 +28,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from peginsert.pipelines.checkpoint import load_checkpoint
+from peginsert.pipelines.checkpoint import load_checkpoint, read_checkpoint_extra
 from peginsert.pipelines.collection import make_collector
 from peginsert.pipelines.env_factory import EvalPolicy, cell_env_kwargs, eval_transform, make_env_factory
 from peginsert.pipelines.evaluation import (
@@ -39,7 +39,7 @@ from peginsert.pipelines.evaluation import (
     write_markdown_table,
 )
 from peginsert.pipelines.loggers import RunLoggers
-from peginsert.pipelines.offpolicy import OffPolicyLoop
+from peginsert.pipelines.offpolicy import OffPolicyLoop, last_checkpoint_path
 from peginsert.pipelines.report import write_run_report
 
 
@@ -53,7 +53,7 @@ def build(cfg: DictConfig, run_dir: Path):
     """Env factory, SAC modules, updater, buffer, collector and learner loop from `cfg`."""
     torch.set_num_threads(int(cfg.threads))
     seed_everything(int(cfg.seed))
-    env_factory, env_kwargs = make_env_factory(cfg)
+    env_factory, env_kwargs = make_env_factory(cfg, episode_log=resumed_episode_log(cfg, run_dir))
     probe = env_factory()
     modules = instantiate(cfg.model)(probe.observation_spec, probe.action_spec)
     probe.close()
@@ -86,15 +86,26 @@ def final_evaluation(cfg: DictConfig, policy, env_kwargs: dict[str, Any], run_di
     return rows
 
 
+def resume_checkpoint(cfg: DictConfig, run_dir: Path) -> Path | None:
+    """The checkpoint that `cfg.resume` asks for: `auto` the run's last one if it exists, a path that path."""
+    if not cfg.resume:
+        return None
+    path = last_checkpoint_path(run_dir) if cfg.resume == "auto" else Path(cfg.resume)
+    return path if path.exists() or cfg.resume != "auto" else None
+
+
+def resumed_episode_log(cfg: DictConfig, run_dir: Path) -> list[dict] | None:
+    """The finished training episodes of the checkpoint this run resumes (None for a fresh run): the env
+    factory needs them before the actors start, to continue the z_init curriculum."""
+    path = resume_checkpoint(cfg, run_dir)
+    return None if path is None else list(read_checkpoint_extra(path).get("episode_log", []))
+
+
 def run_and_report(cfg: DictConfig, run_dir: Path, loop: OffPolicyLoop, policy, env_kwargs: dict[str, Any]) -> dict:
     """Resume if asked, run the learner loop, evaluate `policy` on the test cases and write the report.
     The resume happens inside `loop.run()`, so a failing one shuts the actors down too. `init_from` (a
     checkpoint of another run: fine-tuning) sets the starting weights when there is nothing to resume."""
-    resume_from = None
-    if cfg.resume:
-        path = loop.checkpoint_path if cfg.resume == "auto" else Path(cfg.resume)
-        if path.exists() or cfg.resume != "auto":
-            resume_from = path
+    resume_from = resume_checkpoint(cfg, run_dir)
     init_from = cfg.get("init_from")
     if resume_from is None and init_from:
         loop.initialize_from(init_from)

@@ -42,19 +42,22 @@ pytestmark = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="re
 WRAPPER = """
 import os, runpy, sys, time
 import torch
-from peginsert.pipelines import offpolicy
+from peginsert.pipelines import offpolicy, sac
 
 def mark(event):
     print(f"[lifetime-test] {event} @ {time.time():.3f}", file=sys.stderr, flush=True)
 
-_resume = offpolicy.OffPolicyLoop.resume
-def resume(self, path):
-    try:
-        return _resume(self, path)
-    except Exception:
-        mark("resume failed")
-        raise
-offpolicy.OffPolicyLoop.resume = resume
+def marking_failure(function):
+    def wrapped(*args, **kwargs):
+        try:
+            return function(*args, **kwargs)
+        except Exception:
+            mark("resume failed")
+            raise
+    return wrapped
+# the checkpoint is read twice on resume: for its episode log before the actors start, then by the loop
+sac.resumed_episode_log = marking_failure(sac.resumed_episode_log)
+offpolicy.OffPolicyLoop.resume = marking_failure(offpolicy.OffPolicyLoop.resume)
 
 NAN_AT = int(os.environ.get("LIFETIME_TEST_NAN_AT_UPDATE", "0"))
 _init = offpolicy.OffPolicyLoop.__init__

@@ -109,6 +109,24 @@ def test_curriculum_raises_z_init_after_consecutive_successes_only():
     assert d.state_dict() == state
 
 
+def test_curriculum_replay_equals_live_updates_and_starts_part_way():
+    outcomes = [True] * 5 + [False] + [True] * 4
+    live = ZInitCurriculum(start_mm=2.0, stop_mm=30.0, step_mm=4.0, streak=3)
+    for success in outcomes:
+        live.update(success)
+    replayed = ZInitCurriculum(start_mm=2.0, stop_mm=30.0, step_mm=4.0, streak=3).replay(outcomes)
+    # 5 successes: one raise (2 -> 6) and 2 towards the next; the failure resets; 4 more: 6 -> 10, 1 left over
+    assert replayed.state_dict() == live.state_dict() == {"z_init_mm": 10.0, "consecutive": 1}
+    resumed = ZInitCurriculum(start_mm=2.0, stop_mm=30.0, step_mm=4.0, streak=3, **live.state_dict())
+    assert resumed.update(True) == 10.0 and resumed.update(True) == 14.0
+
+
+@pytest.mark.parametrize("state", [{"z_init_mm": 1.0}, {"z_init_mm": 31.0}, {"consecutive": -1}])
+def test_curriculum_rejects_a_state_outside_its_range(state):
+    with pytest.raises(ValueError, match="curriculum state"):
+        ZInitCurriculum(start_mm=2.0, stop_mm=30.0, **state)
+
+
 def test_mdp_uses_curriculum_z_init_and_counts_episodes():
     c = ZInitCurriculum(start_mm=2.0, stop_mm=30.0, step_mm=4.0, streak=1)
     mdp = InsertionMDP(MDPConfig(), curriculum=c)

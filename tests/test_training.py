@@ -8,8 +8,11 @@ import torch
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 
+from peginsert.pipelines.checkpoint import save_checkpoint
+from peginsert.pipelines.env_factory import make_env_factory, resumed_curriculum
 from peginsert.pipelines.evaluation import COLUMNS, load_rows
-from peginsert.pipelines.sac import build, train
+from peginsert.pipelines.offpolicy import last_checkpoint_path
+from peginsert.pipelines.sac import build, resumed_episode_log, train
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 SMALL = ["progress=false", "eval.trials=2", "eval.test_cases=[1,2]", "train.log_every_env_steps=100",
@@ -119,3 +122,34 @@ def test_thesis_preset_downsamples_raw_frames_in_env_and_eval(tmp_path):
     assert sample["camera_0"].shape[-3:] == (16, 16, 3)
     summary = train(cfg, tmp_path / "run")  # the evaluation envs are raw 32x64: EvalPolicy downsamples
     assert summary["updates"] == 3 and (tmp_path / "run" / "eval.csv").exists()
+
+
+def _episodes(successes):
+    return [{"episode": i + 1, "env_steps": 10 * (i + 1), "success": float(s)} for i, s in enumerate(successes)]
+
+
+def test_resumed_run_continues_the_z_init_curriculum(tmp_path):
+    """The curriculum lives in the actor's env, not in the checkpoint: a resumed run replays the checkpoint's
+    episode log, so its first episode starts where the interrupted run's next one would have (default
+    curriculum: +4 mm after every 100 consecutive successes)."""
+    cfg = config("pipeline=sac_state", "collector=sync", "resume=auto")
+    save_checkpoint(last_checkpoint_path(tmp_path), modules={}, optimizers={}, counters={}, config={},
+                    extra={"episode_log": _episodes([True] * 130)})
+    factory, kwargs = make_env_factory(cfg, episode_log=resumed_episode_log(cfg, tmp_path))
+    assert kwargs["curriculum"] == {"z_init_mm": 6.0, "consecutive": 30}
+    fresh, fresh_kwargs = make_env_factory(cfg, episode_log=resumed_episode_log(config("pipeline=sac_state"), tmp_path))
+    assert fresh_kwargs["curriculum"] is True  # resume=null: nothing resumed, the curriculum starts at 2 mm
+    heights = []
+    for make in (fresh, factory):
+        env = make()
+        heights.append(float(env.reset()["pose"][2]))
+        env.close()
+    assert heights[1] - heights[0] == pytest.approx(4.0, abs=0.3)  # pose z in mm: 6 mm against 2 mm above
+
+
+def test_resumed_curriculum_restarts_with_several_actors(caplog):
+    with caplog.at_level("WARNING"):
+        settings = resumed_curriculum({"streak": 2}, _episodes([True] * 4), num_actors=2)
+    assert settings == {"streak": 2} and "restarts" in caplog.text
+    assert resumed_curriculum({"streak": 2}, _episodes([True] * 4)) == {"streak": 2, "z_init_mm": 10.0,
+                                                                        "consecutive": 0}
