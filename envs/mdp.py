@@ -112,6 +112,14 @@ class ZInitCurriculum:
             self.update(bool(success))
         return self
 
+    def trace(self, successes) -> list[float]:
+        """The z_init each of these episodes started at (then :meth:`update` with its success)."""
+        starts = []
+        for success in successes:
+            starts.append(self.z_init_mm)
+            self.update(bool(success))
+        return starts
+
     def state_dict(self) -> dict:
         return {"z_init_mm": self.z_init_mm, "consecutive": self.consecutive}
 

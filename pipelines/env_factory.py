@@ -76,6 +76,22 @@ def make_env_factory(cfg: DictConfig, extra_transforms: Sequence[Mapping[str, An
     return factory, env_kwargs
 
 
+def curriculum_settings(curriculum: bool | Mapping[str, Any]) -> dict[str, Any]:
+    """`ZInitCurriculum` arguments of a `make_env(curriculum=...)` value (True: the defaults), without its state."""
+    settings = {} if curriculum is True else dict(curriculum)
+    settings.pop("z_init_mm", None)
+    settings.pop("consecutive", None)
+    return settings
+
+
+def episode_z_init(curriculum: bool | Mapping[str, Any] | None, episode_log: Sequence[Mapping[str, Any]]) -> list:
+    """The z_init (mm) each training episode started at under `curriculum` (None / False: no curriculum, an
+    empty list); exact for one actor (see :func:`resumed_curriculum`)."""
+    if not curriculum:
+        return []
+    return ZInitCurriculum(**curriculum_settings(curriculum)).trace(e["success"] for e in episode_log)
+
+
 def resumed_curriculum(curriculum: bool | Mapping[str, Any], episode_log: Sequence[Mapping[str, Any]], *,
                        num_actors: int = 1) -> dict[str, Any]:
     """The `make_env(curriculum=...)` mapping that continues a curriculum after `episode_log`'s episodes.
@@ -83,9 +99,7 @@ def resumed_curriculum(curriculum: bool | Mapping[str, Any], episode_log: Sequen
     The curriculum lives in the actor's env, so a checkpoint cannot hold it; with one actor it is a function of
     the episodes' successes in order, replayed here. With several, the log does not say which actor ran which
     episode, so each actor's curriculum restarts (a warning says so)."""
-    settings = {} if curriculum is True else dict(curriculum)
-    settings.pop("z_init_mm", None)
-    settings.pop("consecutive", None)
+    settings = curriculum_settings(curriculum)
     if num_actors != 1:
         log.warning(f"resuming with {num_actors} actors: the z_init curriculum restarts at its start, since the "
                     f"episode log does not record which actor's curriculum each episode advanced")

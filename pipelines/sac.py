@@ -30,7 +30,13 @@ from omegaconf import DictConfig, OmegaConf
 
 from peginsert.pipelines.checkpoint import load_checkpoint, read_checkpoint_extra
 from peginsert.pipelines.collection import make_collector
-from peginsert.pipelines.env_factory import EvalPolicy, cell_env_kwargs, eval_transform, make_env_factory
+from peginsert.pipelines.env_factory import (
+    EvalPolicy,
+    cell_env_kwargs,
+    episode_z_init,
+    eval_transform,
+    make_env_factory,
+)
 from peginsert.pipelines.evaluation import (
     ConstantPolicyFactory,
     evaluate,
@@ -111,7 +117,9 @@ def run_and_report(cfg: DictConfig, run_dir: Path, loop: OffPolicyLoop, policy, 
         loop.initialize_from(init_from)
     summary = loop.run(resume_from=resume_from)
     (run_dir / "history.json").write_text(json.dumps(loop.history))
-    write_episode_log(loop.episode_log, run_dir / "episodes.csv")
+    curriculum = cfg.env.get("curriculum")
+    write_episode_log(loop.episode_log, run_dir / "episodes.csv",
+                      OmegaConf.to_container(curriculum) if isinstance(curriculum, DictConfig) else curriculum)
     rows = final_evaluation(cfg, policy, env_kwargs, run_dir) if cfg.eval.trials > 0 else []
     summary = {k: float(v) for k, v in summary.items()}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -120,12 +128,15 @@ def run_and_report(cfg: DictConfig, run_dir: Path, loop: OffPolicyLoop, policy, 
     return summary
 
 
-def write_episode_log(episodes: list[dict], path: Path) -> Path:
-    """`episodes.csv`: one row per finished training episode (episode, env_steps, success)."""
+def write_episode_log(episodes: list[dict], path: Path, curriculum: bool | dict | None = None) -> Path:
+    """`episodes.csv`: one row per finished training episode (episode, env_steps, success), and with a
+    `curriculum` (the training env's `make_env` value) the z_init (mm) each episode started at."""
+    z_init = episode_z_init(curriculum, episodes)
+    rows = [dict(e, z_init_mm=z) for e, z in zip(episodes, z_init)] if z_init else episodes
     with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=["episode", "env_steps", "success"])
+        writer = csv.DictWriter(f, fieldnames=["episode", "env_steps", "success", *(["z_init_mm"] if z_init else [])])
         writer.writeheader()
-        writer.writerows(episodes)
+        writer.writerows(rows)
     return path
 
 

@@ -39,7 +39,7 @@ from typing import NamedTuple
 
 ROOT = Path(__file__).resolve().parents[1]
 POLL_S = 5.0  # seconds between checks on the running jobs
-KEPT_FILES = ("eval.csv", "eval.md", "eval.png", "summary.json", "report.md")
+KEPT_FILES = ("eval.csv", "eval.md", "eval.png", "summary.json", "report.md", "episodes.csv")
 
 
 def run_commands(name: str, args: argparse.Namespace) -> list[tuple[str, list[str], Path]]:

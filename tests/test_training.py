@@ -1,5 +1,6 @@
 """The SAC training pipeline: one smoke test per preset, determinism, exact resume, failure handling."""
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from peginsert.pipelines.offpolicy import last_checkpoint_path
 from peginsert.pipelines.sac import build, resumed_episode_log, train
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 SMALL = ["progress=false", "eval.trials=2", "eval.test_cases=[1,2]", "train.log_every_env_steps=100",
          "train.learning_starts=100", "collector.init_random_frames=100", "model.hidden=[64,64]",
          "report.baselines_dir=null"]
@@ -38,6 +40,8 @@ def test_sac_state_pipeline_smoke(tmp_path):
     assert list((tmp_path / "logs").rglob("events.out.tfevents*")), "TensorBoard logs"
     history = json.loads((tmp_path / "history.json").read_text())
     assert history[-1]["env_steps"] == 300 and "train/success_rate" in history[-1]
+    episodes = (tmp_path / "episodes.csv").read_text().splitlines()
+    assert episodes[0] == "episode,env_steps,success,z_init_mm" and episodes[1].endswith(",2.0")  # curriculum start
 
 
 def test_sac_cpu_pipeline_with_cameras_smoke(tmp_path):
@@ -153,3 +157,21 @@ def test_resumed_curriculum_restarts_with_several_actors(caplog):
     assert settings == {"streak": 2} and "restarts" in caplog.text
     assert resumed_curriculum({"streak": 2}, _episodes([True] * 4)) == {"streak": 2, "z_init_mm": 10.0,
                                                                         "consecutive": 0}
+
+
+def test_curriculum_trace_script_adds_each_episodes_z_init(tmp_path, capsys):
+    from omegaconf import OmegaConf
+
+    spec = importlib.util.spec_from_file_location("curriculum_trace", SCRIPTS / "curriculum_trace.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    run = tmp_path / "run"
+    run.mkdir()
+    OmegaConf.save(OmegaConf.create({"env": {"curriculum": {"streak": 2, "step_mm": 4.0}}}), run / "config.yaml")
+    successes = [1, 1, 0, 1, 1, 1]
+    (run / "episodes.csv").write_text("episode,env_steps,success\n" + "".join(
+        f"{i + 1},{10 * (i + 1)},{float(s)}\n" for i, s in enumerate(successes)))
+    script.main([str(run), "--out", str(tmp_path / "out.csv")])
+    z = [float(line.rsplit(",", 1)[1]) for line in (tmp_path / "out.csv").read_text().splitlines()[1:]]
+    assert z == [2.0, 2.0, 6.0, 6.0, 6.0, 10.0]  # raised after episodes 2 and 5 (2 consecutive successes each)
+    assert "the last started at z_init 10 mm" in capsys.readouterr().out
