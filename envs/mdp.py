@@ -108,8 +108,7 @@ class ZInitCurriculum:
 
     def replay(self, successes) -> ZInitCurriculum:
         """:meth:`update` with each episode's success in order (exact for one env); returns self."""
-        for success in successes:
-            self.update(bool(success))
+        self.trace(successes)
         return self
 
     def trace(self, successes) -> list[float]:
