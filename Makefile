@@ -238,6 +238,13 @@ results-ch4-sac-protocol-naive-probe: setup
 results-ch4-drq-sac-protocol-probe: setup
 	$(EXPERIMENT) drq_cpu_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=drq_cpu \
 		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 train.updates_per_batch=3
+# And for DeepMDP: a deterministic latent (projection of the concatenated embeddings, as sac_cpu's encoder plus one
+# layer) with latent transition and reward models; beside the MVDeepMDP probes it separates the stochastic fused
+# latent from the auxiliary latent-model objective as the cause of MVDeepMDP's shortfall.
+.PHONY: results-ch4-deepmdp-sac-protocol-probe
+results-ch4-deepmdp-sac-protocol-probe: setup
+	$(EXPERIMENT) deepmdp_cpu_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=deepmdp_cpu \
+		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 train.updates_per_batch=3
 # Figs. 4.5 / 4.7 / 4.8: MVDeepMDP variants (the gPoE / none / independent member is results-ch4-mvdeepmdp),
 # each evaluated zero-shot on Table 4.2 (transferability); 3 seeds for the fusions, CH4_VARIANT_SEEDS (2) else.
 CH4_VARIANT_SEEDS ?= 0 1
