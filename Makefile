@@ -232,6 +232,14 @@ results-ch4-sac-protocol-naive-probe: setup
 	$(EXPERIMENT) mvdeepmdp_naive_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- $(MVDEEPMDP_CH4) \
 		fusion=naive uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 \
 		train.updates_per_batch=3
+# Sixth probe: gPoE under the same protocol with SAC (critic, actor, collection) reading the fused posterior's mean
+# instead of a sample (loss.sample_latent=false; the ELBO still samples): whether the sampling noise of z_joint, of
+# the size of the camera stds, hides the small frame-to-frame variation of the camera means from the critic.
+.PHONY: results-ch4-sac-protocol-mean-probe
+results-ch4-sac-protocol-mean-probe: setup
+	$(EXPERIMENT) mvdeepmdp_mean_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- $(MVDEEPMDP_CH4) \
+		fusion=gpoe loss.sample_latent=false uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 \
+		env.l_psi_deg=3.0 train.updates_per_batch=3
 # The same protocol for DrQ (2 mm / 3 deg, 3 updates per rollout, not its preset's 5 mm / 15 deg and 2): whether
 # the chapter-4 shortfall of an augmentation method is its protocol, with sac_cpu's recipe otherwise unchanged.
 .PHONY: results-ch4-drq-sac-protocol-probe

@@ -387,6 +387,7 @@ def make_mvdeepmdp_updater(
     action_spec,
     *,
     z_key: str = "z_joint",
+    sample_latent: bool = True,
     beta: float = 1.0,
     no_reward: bool = False,
     no_views: bool = False,
@@ -417,7 +418,10 @@ def make_mvdeepmdp_updater(
     * objective ``"representation"``: :class:`MVDeepMDPLoss`, stepped by AdamW over every model parameter,
       after the critic (Alg. 7 line 13); the critic's gradient reaches Phi when ``critic_trains_representation``.
     * SAC: actor/critics (2x512 ReLU, Table A.2) from ``make_sac_modules`` as a "state-only" SAC whose single
-      feature key is ``z_key`` (``dim = model.latent_dim``).
+      feature key is ``z_key`` (``dim = model.latent_dim``): a reparameterised sample of ``q(z^joint | X)``
+      (Algorithm 7 line 4). With ``sample_latent=False`` SAC (critic, actor and the collection policy) reads
+      the fused posterior's mean instead (key ``joint_loc``) while the ELBO still samples: not in the thesis, a
+      probe of whether the sampling noise of ``z^joint`` hides what a modality's mean adds.
 
     The returned updater also carries ``policy`` = ``TensorDictSequential(model.policy_module(z_key), actor)``
     (raw observations in, ``action`` out; the collection and evaluation policy) and ``sac_modules``.
@@ -435,12 +439,13 @@ def make_mvdeepmdp_updater(
         detach_next_fusion_weights=detach_next_fusion_weights,
     )
     loss.set_keys(z_joint=z_key)
-    z_spec = Composite({z_key: Unbounded(shape=(model.latent_dim,))})
+    sac_key = z_key if sample_latent else loss.tensor_keys.joint_loc
+    z_spec = Composite({sac_key: Unbounded(shape=(model.latent_dim,))})
     modules = make_sac_modules(
         z_spec,
         action_spec,
         image_keys=(),
-        state_keys=(z_key,),
+        state_keys=(sac_key,),
         use_encoder=False,
         hidden=hidden,
         log_std_mapping=log_std_mapping,  # softclamp: sigma starts near 1 (tanh: 0.007, no exploration)
@@ -466,7 +471,7 @@ def make_mvdeepmdp_updater(
         max_grad_norm=max_grad_norm,
     )
     updater.policy = TensorDictSequential(
-        model.policy_module(z_key),
+        model.policy_module(sac_key, sample=sample_latent),
         modules.actor,
         selected_out_keys=["loc", "scale", "action", *modules.actor.log_prob_keys],
     )

@@ -494,10 +494,10 @@ class MVDeepMDP(nn.Module):
         return [p for p in self.parameters() if p.requires_grad]
 
     def policy_module(
-        self, out_key: str = "z_joint", *, sample_at_eval: bool = False
+        self, out_key: str = "z_joint", *, sample_at_eval: bool = False, sample: bool = True
     ) -> MVDeepMDPPolicyModule:
         """TensorDict module ``obs -> z_joint`` for ``TensorDictSequential(model.policy_module(), actor)``."""
-        return MVDeepMDPPolicyModule(self, out_key=out_key, sample_at_eval=sample_at_eval)
+        return MVDeepMDPPolicyModule(self, out_key=out_key, sample_at_eval=sample_at_eval, sample=sample)
 
 
 class MVDeepMDPRepresentation(TensorDictModuleBase):
@@ -520,16 +520,20 @@ class MVDeepMDPRepresentation(TensorDictModuleBase):
 class MVDeepMDPPolicyModule(TensorDictModuleBase):
     """Writes ``z_joint`` from raw observations (Algorithm 7 line 4): a sample under RANDOM
     exploration (and when no exploration type is set), the mean under DETERMINISTIC / MODE / MEAN
-    unless ``sample_at_eval``. Only ``out_key`` is written."""
+    unless ``sample_at_eval``; with ``sample=False`` the mean always. Only ``out_key`` is written."""
 
-    def __init__(self, model: MVDeepMDP, *, out_key: str = "z_joint", sample_at_eval: bool = False) -> None:
+    def __init__(self, model: MVDeepMDP, *, out_key: str = "z_joint", sample_at_eval: bool = False,
+                 sample: bool = True) -> None:
         super().__init__()
         self.model = model
         self.in_keys = list(model.in_keys)
         self.out_keys = [out_key]
         self.sample_at_eval = bool(sample_at_eval)
+        self.sample = bool(sample)
 
     def _sample(self) -> bool:
+        if not self.sample:
+            return False
         mode = interaction_type()
         if mode in (InteractionType.DETERMINISTIC, InteractionType.MODE, InteractionType.MEAN):
             return self.sample_at_eval

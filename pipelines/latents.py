@@ -46,7 +46,8 @@ def _mvdeepmdp_latent_policy(cfg, checkpoint):
     from peginsert.pipelines.mvdeepmdp import load_policy
 
     policy = load_policy(cfg, checkpoint)[0]
-    return EvalPolicy(TensorDictSequential(*policy.policy.module), policy.transform), "z_joint"
+    latent = policy.policy.module[0]  # the MVDeepMDPPolicyModule: the fused posterior mean under DETERMINISTIC
+    return EvalPolicy(TensorDictSequential(*policy.policy.module), policy.transform), latent.out_keys[0]
 
 
 #: pipeline module (of `pipeline.entry`) -> loader(cfg, checkpoint) -> (deterministic policy that also

@@ -484,6 +484,37 @@ def test_policy_module_mean_at_eval():
     assert not torch.allclose(z1, z3)
 
 
+@pytest.mark.parametrize("fusion", ["gpoe", "moe"])
+def test_sac_reads_the_fused_mean_when_sample_latent_is_off(fusion):
+    """sample_latent=False: critic, actor and the collection policy read joint_loc, the fused posterior's mean,
+    in both exploration modes; the ELBO still gets its sample z_joint."""
+    model = _model(fusion)
+    _, act = _specs()
+    up = make_mvdeepmdp_updater(model, act, hidden=(32, 32), sample_latent=False)
+    assert up.sac_modules.feature_keys == ["joint_loc"]
+    assert all(q.in_keys == ["joint_loc", "action"] for q in up.sac_modules.qvalue_nets)
+    assert up.sac_modules.actor.in_keys == ["joint_loc"]
+    latent = up.policy.module[0]  # the collection policy's obs -> latent step
+    assert latent.out_keys == ["joint_loc"]
+    obs = _batch().exclude("next")
+    with torch.no_grad():
+        mean = model.encode(obs, sample=False).joint_loc
+        for mode in (ExplorationType.RANDOM, ExplorationType.DETERMINISTIC):
+            with set_exploration_type(mode):
+                td = latent(obs.clone())
+            torch.testing.assert_close(td["joint_loc"], mean)
+            assert "z_joint" not in td.keys()
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            action = up.policy(obs.clone())["action"]
+            expected = up.sac_modules.actor(TensorDict({"joint_loc": mean}, [B]))["action"]
+        torch.testing.assert_close(action, expected)
+    batch = up.represent(_batch())
+    assert not torch.allclose(batch["z_joint"], batch["joint_loc"])  # the ELBO's input is still a sample
+    for i in range(2):
+        stats = up.update(_batch(seed=30 + i))
+    assert math.isfinite(stats["loss_qvalue"]) and math.isfinite(stats["loss_dynamics_joint"])
+
+
 def test_updater_options_moe_full_elbo_no_critic_grad():
     model = _model("moe")
     _, act = _specs()

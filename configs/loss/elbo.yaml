@@ -6,6 +6,7 @@
 _target_: peginsert.components.elbo_loss.make_mvdeepmdp_updater
 _partial_: true            # called with the model and the env's action spec
 z_key: z_joint
+sample_latent: true        # SAC reads a sample of q(z_joint | X) (Alg. 7 line 4); false: its mean (a probe, not the thesis)
 beta: 1.0
 lr: 3.0e-4
 weight_decay: 0.01
