@@ -57,7 +57,7 @@ CPU_SEED_JOBS ?= 3
 BASELINE_METHODS := straight_down random_search spiral_search pose_servo
 .PHONY: results-baselines-thesis results-baselines-realistic results-sac-state-thesis results-sac-state-realistic \
 	results-sac-state-ray-thesis \
-	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-perception-probe results-perception-probe-frozen results-occlusion \
+	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-perception-probe results-perception-probe-frozen results-posterior-snr results-occlusion \
 	results-ch3-figures readme \
 	results-mvdeepmdp-gpoe-thesis results-mvdeepmdp-moe-thesis results-mvdeepmdp-gpoe-stopgrad-thesis \
 	results-mvdeepmdp-gpoe-klbalance-thesis results-mvdeepmdp-moe-klbalance-thesis \
@@ -131,6 +131,14 @@ PROBE_RUNS ?= outputs/experiments/drq_cpu_realistic/seed0 outputs/experiments/mv
 results-perception-probe-frozen: setup
 	$(PY) scripts/perception_probe.py --variants --frozen $(PROBE_RUNS) --spread-temperatures 1 0.3 0.1 0.03 \
 		--eval-at 100 250 500 1000 1500 --threads 1 --out results/perception_probe_frozen --no-progress
+# The same frames through trained MVDeepMDP runs' Gaussian encoders: per modality, the spread of the posterior mean
+# over the frames against the posterior std that a sample of z_joint adds (posterior_snr.csv). Checkpoints under outputs/.
+SNR_RUNS ?= outputs/experiments/mvdeepmdp_cpu_realistic/seed0 outputs/experiments/mvdeepmdp_cpu_realistic_l2mm_3updates/seed0 \
+	outputs/experiments/mvdeepmdp_naive_realistic_l2mm_3updates/seed0 \
+	outputs/experiments/mvdeepmdp_gpoe_klbalance_fixedweights_thesis/seed0
+results-posterior-snr: setup
+	$(PY) scripts/perception_probe.py --variants --posterior-snr $(SNR_RUNS) --threads 1 --out results/posterior_snr \
+		--no-progress
 # Sensor occlusion (scripts/occlusion_eval.py): trained ch4 runs (checkpoints under outputs/) on their training case,
 # TC1, with the cameras, the wrench, both, or the pose held at a reference episode's reset reading, or the cameras
 # at each episode's own first frame (cameras_frozen). Resumes. Add runs: OCCLUSION_RUNS="outputs/experiments/<exp>/seed0 ...".
@@ -240,6 +248,16 @@ results-ch4-sac-protocol-mean-probe: setup
 	$(EXPERIMENT) mvdeepmdp_mean_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- $(MVDEEPMDP_CH4) \
 		fusion=gpoe loss.sample_latent=false uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 \
 		env.l_psi_deg=3.0 train.updates_per_batch=3
+# Seventh probe: gPoE under the same protocol with the stop-gradient on the next-step posterior of every KL
+# (ablation=stop_gradient; not the thesis): in `realistic` the camera posteriors of every run above collapse to
+# constants (results/posterior_snr/: mean spread over 3000 frames <= 0.002 against a posterior std of 0.24-0.66),
+# the ELBO's optimum for a modality whose information costs KL and buys little reward likelihood; without the
+# KL's pull on the posterior only the reward and the critic shape it.
+.PHONY: results-ch4-sac-protocol-stopgrad-probe
+results-ch4-sac-protocol-stopgrad-probe: setup
+	$(EXPERIMENT) mvdeepmdp_stopgrad_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- \
+		pipeline=mvdeepmdp_cpu fusion=gpoe ablation=stop_gradient uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) \
+		env.l_xy_mm=2.0 env.l_psi_deg=3.0 train.updates_per_batch=3
 # The same protocol for DrQ (2 mm / 3 deg, 3 updates per rollout, not its preset's 5 mm / 15 deg and 2): whether
 # the chapter-4 shortfall of an augmentation method is its protocol, with sac_cpu's recipe otherwise unchanged.
 .PHONY: results-ch4-drq-sac-protocol-probe

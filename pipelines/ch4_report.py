@@ -238,6 +238,7 @@ BUDGET_RUNS: dict[str, str] = {
     "MVDeepMDP, SAC's protocol (2 mm / 3 deg, 3 updates)": "mvdeepmdp_cpu_realistic_l2mm_3updates",
     "MVDeepMDP naive mean, SAC's protocol": "mvdeepmdp_naive_realistic_l2mm_3updates",
     "MVDeepMDP, SAC's protocol, SAC on the fused mean": "mvdeepmdp_mean_realistic_l2mm_3updates",
+    "MVDeepMDP, SAC's protocol, stop-gradient ELBO": "mvdeepmdp_stopgrad_realistic_l2mm_3updates",
     "DrQ, SAC's protocol (2 mm / 3 deg, 3 updates)": "drq_cpu_realistic_l2mm_3updates",
     "DeepMDP, SAC's protocol (2 mm / 3 deg, 3 updates)": "deepmdp_cpu_realistic_l2mm_3updates",
 }

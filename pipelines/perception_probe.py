@@ -40,7 +40,8 @@ from torch import nn
 from peginsert.envs.mdp import CAMERA_KEYS
 
 __all__ = ["LABELS", "VARIANTS", "ProbeVariant", "camera_encoders_of", "collect", "embedding_spread", "fit", "frozen_features",
-           "load_or_collect", "pose_floor", "reinitialized", "run", "train_frozen_probe", "train_probe", "xy_rmse"]
+           "load_or_collect", "modality_encoders_of", "pose_floor", "posterior_snr", "reinitialized", "run",
+           "train_frozen_probe", "train_probe", "xy_rmse"]
 
 LABELS = ("x_mm", "y_mm", "yaw_deg")  # the tool relative to the real board: what the pose does not show
 DEAD_STD = 1e-3  # an embedding dimension whose std over the frames is under this is reported as constant
@@ -174,8 +175,8 @@ def train_probe(data: Mapping[str, np.ndarray], variant: ProbeVariant, *, eval_a
                eval_at=eval_at, augment=shift, seed=seed, **fit_kwargs)
 
 
-def camera_encoders_of(run: str | Path) -> dict[str, nn.Module]:
-    """The camera encoders (`ModalityEncoder`, one per camera) of a trained run's checkpoint, any pipeline."""
+def modality_encoders_of(run: str | Path, keys: Sequence[str] = CAMERA_KEYS) -> dict[str, nn.Module]:
+    """The encoders (`ModalityEncoder`) of the observation `keys` in a trained run's checkpoint, any pipeline."""
     from peginsert.components.encoders import ModalityEncoder
     from peginsert.pipelines.latents import load_latent_policy
     from peginsert.pipelines.transfer import load_run_config
@@ -184,11 +185,36 @@ def camera_encoders_of(run: str | Path) -> dict[str, nn.Module]:
     policy, _ = load_latent_policy(cfg, checkpoint)
     found: dict[str, nn.Module] = {}
     for module in policy.modules():
-        if isinstance(module, ModalityEncoder) and module.image and module.key in CAMERA_KEYS:
+        if isinstance(module, ModalityEncoder) and module.key in keys:
             found.setdefault(module.key, module)
-    if set(found) != set(CAMERA_KEYS):
-        raise ValueError(f"{run}: the policy has camera encoders for {sorted(found)}, the probe needs {list(CAMERA_KEYS)}")
+    if set(found) != set(keys):
+        raise ValueError(f"{run}: the policy has encoders for {sorted(found)}, the probe needs {list(keys)}")
     return found
+
+
+def camera_encoders_of(run: str | Path) -> dict[str, nn.Module]:
+    """The camera encoders (one per camera) of a trained run's checkpoint, any pipeline."""
+    return modality_encoders_of(run, CAMERA_KEYS)
+
+
+def posterior_snr(data: Mapping[str, np.ndarray], encoders: Mapping[str, nn.Module]) -> list[dict[str, float]]:
+    """Per modality of an MVDeepMDP run (encoders with a Gaussian head, e.g. `modality_encoders_of(run,
+    [*CAMERA_KEYS, "pose"])`): how far the posterior mean moves over the frames against the noise a sample adds.
+
+    signal = mean over latent dims of std_frames(mu); noise = mean over frames and dims of sigma; snr = signal /
+    noise. SAC reads a sample of the fused latent (Algorithm 7 line 4), so a modality whose mean moves far less
+    than its sigma reaches the critic mostly as noise, however the fusion weighs it."""
+    rows = []
+    with torch.no_grad():
+        for key, encoder in encoders.items():
+            if getattr(encoder, "head", None) is None:
+                raise ValueError(f"{key!r}: the encoder has no Gaussian head (not an MVDeepMDP run)")
+            encoder = encoder.eval()
+            outs = [encoder(torch.from_numpy(chunk)) for chunk in np.array_split(data[key], max(1, len(data[key]) // 256))]
+            mu, sigma = torch.cat([o[0] for o in outs]), torch.cat([o[1] for o in outs])
+            signal, noise = float(mu.std(0).mean()), float(sigma.mean())
+            rows.append({"modality": key, "mean_spread": signal, "posterior_std": noise, "snr": signal / noise})
+    return rows
 
 
 def frozen_features(data: Mapping[str, np.ndarray], encoders: Mapping[str, nn.Module]) -> torch.Tensor:
@@ -316,10 +342,12 @@ def load_or_collect(path: Path | None, env_kwargs: Mapping[str, Any], episodes: 
 def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: int, eval_at: Sequence[int],
         variants: Sequence[ProbeVariant] = VARIANTS, frozen: Mapping[str, str | Path] | None = None,
         image_channels: Sequence[int] = (16, 32, 32, 32), frames: Path | None = None,
-        spread_temperatures: Sequence[float] = (), seed: int = 0, progress: bool = True) -> dict[str, Any]:
+        spread_temperatures: Sequence[float] = (), snr: Mapping[str, str | Path] | None = None, seed: int = 0,
+        progress: bool = True) -> dict[str, Any]:
     """Collect (or load `frames`), train every variant, and with `frozen` ({name: run dir}) a head on each run's
     frozen camera encoders plus one on a freshly initialised copy of the first; write probe.csv / summary.json /
-    curve.png, and with `spread_temperatures` spread.csv (`embedding_spread`)."""
+    curve.png, with `spread_temperatures` spread.csv (`embedding_spread`) and with `snr` ({name: MVDeepMDP run
+    dir}) posterior_snr.csv (`posterior_snr` of the cameras and the pose, and of an untrained copy of the first)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -333,8 +361,21 @@ def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: i
         encoders = {"frozen: untrained": reinitialized(next(iter(trained.values())), seed), **trained}
         jobs += [(name, lambda name=name, enc=enc: train_frozen_probe(data, enc, name, eval_at=eval_at, seed=seed))
                  for name, enc in encoders.items()]
-    if not jobs:
-        raise ValueError("nothing to probe: give at least one variant or frozen run")
+    if not jobs and not snr:
+        raise ValueError("nothing to probe: give at least one variant, frozen run or snr run")
+    if snr:
+        keys = [*CAMERA_KEYS, "pose"]
+        trained = {name: modality_encoders_of(run, keys) for name, run in snr.items()}
+        snr_rows = [{"run": name, **row}
+                    for name, encoders in {"untrained": reinitialized(next(iter(trained.values())), seed), **trained}.items()
+                    for row in posterior_snr(data, encoders)]
+        with (out_dir / "posterior_snr.csv").open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(snr_rows[0]))
+            writer.writeheader()
+            writer.writerows(snr_rows)
+        for row in snr_rows:
+            print(f"# posterior SNR {row['run']} {row['modality']}: mean spread {row['mean_spread']:.4f}, "
+                  f"std {row['posterior_std']:.3f}, snr {row['snr']:.3f}", flush=True)
     if spread_temperatures:
         spread = embedding_spread(data, spread_temperatures, image_channels=image_channels, seed=seed)
         with (out_dir / "spread.csv").open("w", newline="") as f:
@@ -344,21 +385,23 @@ def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: i
         for row in spread:
             print(f"# spread at T={row['temperature']:g}: keypoints {row['keypoint_std']:.4f}, camera embedding "
                   f"{row['camera_embedding_std']:.4f}, pose embedding {row['pose_embedding_std']:.4f}", flush=True)
-    rows = []
+    rows: list[dict] = []
     for name, job in jobs:
         rows += job()
         last = rows[-1]
         print(f"# {name}: after {last['updates']} updates RMSE x {last['rmse_x_mm']:.2f} mm, "
               f"y {last['rmse_y_mm']:.2f} mm, yaw {last['rmse_yaw_deg']:.2f} deg ({last['seconds']} s)", flush=True)
-    with (out_dir / "probe.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(dict.fromkeys(k for r in rows for k in r)), restval="")
-        writer.writeheader()
-        writer.writerows(rows)
     chance, floor = chance_rmse(data), pose_floor(env_kwargs)
-    plot(rows, {"chance (predict the mean)": chance, "pose floor (hidden error std)": floor}, out_dir / "curve.png")
+    if rows:
+        with (out_dir / "probe.csv").open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(dict.fromkeys(k for r in rows for k in r)), restval="")
+            writer.writeheader()
+            writer.writerows(rows)
+        plot(rows, {"chance (predict the mean)": chance, "pose floor (hidden error std)": floor}, out_dir / "curve.png")
     summary = {"samples": int(len(data["label"])), "episodes": int(episodes), "steps_per_episode": int(steps),
                "seed": int(seed), "image_channels": list(image_channels), "env": dict(env_kwargs),
                "variants": [asdict(v) for v in variants], "frozen": {k: str(v) for k, v in (frozen or {}).items()},
+               "snr": {k: str(v) for k, v in (snr or {}).items()},
                "chance": chance, "pose_floor": floor,
                "final": {r["variant"]: {k: r[k] for k in r if k.startswith("rmse_")}
                          for r in rows if r["updates"] == max(eval_at)},

@@ -45,6 +45,9 @@ def main(argv=None) -> dict:
                    help="end-to-end regressors to train (none: only --frozen)")
     p.add_argument("--frozen", nargs="*", default=[], metavar="RUN_DIR",
                    help="trained runs (or checkpoints) whose frozen camera encoders get a probe head")
+    p.add_argument("--posterior-snr", nargs="*", default=[], metavar="RUN_DIR",
+                   help="MVDeepMDP runs (or checkpoints): write posterior_snr.csv, per modality (cameras, pose) the "
+                        "spread of the posterior mean over the frames against the posterior std")
     p.add_argument("--spread-temperatures", type=float, nargs="*", default=[],
                    help="also write spread.csv: the untrained camera pathway's spread over the frames per spatial-"
                         "softmax temperature, against the pose embedding's")
@@ -67,11 +70,13 @@ def main(argv=None) -> dict:
     for source in args.frozen:
         run_cfg, checkpoint = load_run_config(source)
         frozen[f"{run_label(run_cfg)} ({checkpoint.parent.parent.name})"] = source
+    # snr rows compare variants of one method: named by experiment/seed (checkpoints/last.pt under the seed dir)
+    snr = {"/".join(load_run_config(source)[1].parts[-4:-2]): source for source in args.posterior_snr}
     summary = run(Path(args.out), env_kwargs, episodes=args.episodes, steps=args.steps, eval_at=args.eval_at,
                   variants=[v for v in VARIANTS if v.name in args.variants], frozen=frozen,
                   image_channels=list(cfg.model.image_channels),
                   frames=None if args.frames == "none" else Path(args.frames),
-                  spread_temperatures=args.spread_temperatures, seed=args.seed,
+                  spread_temperatures=args.spread_temperatures, snr=snr, seed=args.seed,
                   progress=not args.no_progress)
     print(f"wrote {args.out}: {summary['samples']} samples; pose floor "
           + ", ".join(f"{k.removeprefix('rmse_')} {v:.2f}" for k, v in summary["pose_floor"].items()))

@@ -254,6 +254,8 @@ def test_perception_probe_reads_the_frozen_camera_encoders_of_a_run(trained_run)
     from peginsert.pipelines.perception_probe import (
         camera_encoders_of,
         frozen_features,
+        modality_encoders_of,
+        posterior_snr,
         reinitialized,
         train_frozen_probe,
     )
@@ -282,6 +284,17 @@ def test_perception_probe_reads_the_frozen_camera_encoders_of_a_run(trained_run)
     assert rows[0]["embedding_std"] == pytest.approx(float(spread.mean()))
     assert rows[0]["embedding_dead_fraction"] == pytest.approx(float((spread < 1e-3).float().mean()))
     assert not any(p.grad is not None for e in encoders.values() for p in e.parameters()), "the encoders moved"
+    # the posterior SNR reads the run's own camera and state encoders (symlog: one "state" key), Gaussian heads included
+    with_state = modality_encoders_of(run_dir, ["camera_0", "camera_1", "state"])
+    assert with_state["camera_0"] is not encoders["camera_0"] and with_state["state"].head is not None
+    data["state"] = rng.normal(size=(40, with_state["state"].in_features)).astype(np.float32)
+    snr = posterior_snr(data, with_state)
+    assert [r["modality"] for r in snr] == ["camera_0", "camera_1", "state"]
+    assert all(r["posterior_std"] > 0 and np.isfinite(r["snr"]) for r in snr)
+    mu = with_state["state"](torch.from_numpy(data["state"]))[0]
+    assert snr[2]["mean_spread"] == pytest.approx(float(mu.std(0).mean()), rel=1e-5)
+    with pytest.raises(ValueError, match="the probe needs"):
+        modality_encoders_of(run_dir, ["camera_0", "pose"])
 
 
 def _tensors(tree):

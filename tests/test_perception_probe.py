@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
+from torch import nn
 
 from peginsert.pipelines.perception_probe import (
     LABELS,
@@ -14,6 +16,7 @@ from peginsert.pipelines.perception_probe import (
     embedding_spread,
     load_or_collect,
     pose_floor,
+    posterior_snr,
     train_probe,
 )
 
@@ -96,3 +99,33 @@ def test_script_writes_the_probe_files(tmp_path, monkeypatch):
     assert calls == [] and len(cached["label"]) == saved["samples"] and cached["camera_0"].shape[1:] == (32, 32, 3)
     other = load_or_collect(tmp_path / "frames.npz", saved["env"], episodes=5, steps=1)  # other settings: collected
     assert len(calls) == 1 and len(other["label"]) == 20
+
+
+class _LinearGaussian(nn.Module):
+    """mu = x W, sigma = a constant: a Gaussian-headed encoder whose SNR is known in closed form."""
+
+    def __init__(self, weight, sigma, head=True):
+        super().__init__()
+        self.weight, self.sigma = weight, sigma
+        self.head = nn.Identity() if head else None
+
+    def forward(self, x):
+        mu = x @ self.weight
+        return mu, torch.full_like(mu, self.sigma), mu
+
+
+def test_posterior_snr_is_the_spread_of_the_mean_over_the_posterior_std():
+    rng = np.random.default_rng(0)
+    data = {"pose": rng.normal(size=(300, 6)).astype(np.float32), "camera_0": rng.normal(size=(300, 6)).astype(np.float32)}
+    weight = torch.linspace(-1, 1, 6 * 4).reshape(6, 4)
+    rows = posterior_snr(data, {"pose": _LinearGaussian(weight, 0.5), "camera_0": _LinearGaussian(weight * 0.01, 0.5)})
+    mu = torch.from_numpy(data["pose"]) @ weight
+    expected = float(mu.std(0).mean())
+    assert [r["modality"] for r in rows] == ["pose", "camera_0"]
+    assert rows[0]["mean_spread"] == pytest.approx(expected, rel=1e-5)
+    assert rows[0]["posterior_std"] == pytest.approx(0.5)
+    assert rows[0]["snr"] == pytest.approx(expected / 0.5, rel=1e-5)
+    camera_mu = torch.from_numpy(data["camera_0"]) @ (weight * 0.01)
+    assert rows[1]["snr"] == pytest.approx(float(camera_mu.std(0).mean()) / 0.5, rel=1e-5)
+    with pytest.raises(ValueError, match="no Gaussian head"):
+        posterior_snr(data, {"pose": _LinearGaussian(weight, 0.5, head=False)})
