@@ -136,9 +136,13 @@ results-perception-probe-frozen: setup
 SNR_RUNS ?= outputs/experiments/mvdeepmdp_cpu_realistic/seed0 outputs/experiments/mvdeepmdp_cpu_realistic_l2mm_3updates/seed0 \
 	outputs/experiments/mvdeepmdp_naive_realistic_l2mm_3updates/seed0 \
 	outputs/experiments/mvdeepmdp_gpoe_klbalance_fixedweights_thesis/seed0
+SNR_THESIS_RUNS ?= outputs/experiments/mvdeepmdp_gpoe_klbalance_fixedweights_thesis/seed0 \
+	outputs/experiments/mvdeepmdp_cpu_realistic_l2mm_3updates/seed0
 results-posterior-snr: setup
 	$(PY) scripts/perception_probe.py --variants --posterior-snr $(SNR_RUNS) --threads 1 --out results/posterior_snr \
 		--no-progress
+	$(PY) scripts/perception_probe.py --variants --posterior-snr $(SNR_THESIS_RUNS) --threads 1 \
+		--frames outputs/perception_probe/frames_thesis.npz --out results/posterior_snr_thesis --no-progress -- uncertainty=thesis
 # Sensor occlusion (scripts/occlusion_eval.py): trained ch4 runs (checkpoints under outputs/) on their training case,
 # TC1, with the cameras, the wrench, both, or the pose held at a reference episode's reset reading, or the cameras
 # at each episode's own first frame (cameras_frozen). Resumes. Add runs: OCCLUSION_RUNS="outputs/experiments/<exp>/seed0 ...".
