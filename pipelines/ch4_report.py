@@ -315,6 +315,35 @@ def _probe_section(results_root: str | Path) -> list[str]:
     return lines
 
 
+#: results folder of `make results-posterior-snr` -> the frames it read
+SNR_FRAMES = {"posterior_snr": "`realistic` training-env frames", "posterior_snr_thesis": "`thesis` training-env frames"}
+
+
+def _posterior_snr_section(results_root: str | Path) -> list[str]:
+    """`make results-posterior-snr`: per MVDeepMDP run and modality, how far the posterior mean moves over the
+    frames against the posterior std that a sample of z_joint adds."""
+    lines = ["## Posterior signal-to-noise of MVDeepMDP's encoders", ""]
+    found = [name for name in SNR_FRAMES if (Path(results_root) / name / "posterior_snr.csv").exists()]
+    if not found:
+        return lines + ["Not run yet (`make results-posterior-snr`).", ""]
+    lines += ["Per modality: spread = the mean over latent dimensions of the std of the posterior mean over the "
+              "frames; std = the mean posterior std; SNR = spread / std. SAC reads a sample of the fused latent, so a "
+              "modality with SNR << 1 reaches it as noise; a spread near 0 is a posterior that ignores its input.", ""]
+    for name in found:
+        with (Path(results_root) / name / "posterior_snr.csv").open(newline="") as f:
+            rows = list(csv.DictReader(f))
+        modalities = list(dict.fromkeys(r["modality"] for r in rows))
+        lines += [f"`results/{name}/`: {SNR_FRAMES[name]}. Cells: spread / std (SNR).", "",
+                  "| run | " + " | ".join(modalities) + " |", "|---" * (len(modalities) + 1) + "|"]
+        for run in dict.fromkeys(r["run"] for r in rows):
+            cells = {r["modality"]: r for r in rows if r["run"] == run}
+            lines.append(f"| {run} | " + " | ".join(
+                f"{float(c['mean_spread']):.4f} / {float(c['posterior_std']):.2f} ({float(c['snr']):.3f})"
+                if (c := cells.get(m)) else "-" for m in modalities) + " |")
+        lines.append("")
+    return lines
+
+
 def _occlusion_section(results_root: str | Path) -> list[str]:
     """`make results-occlusion` beside the probes: what a trained run's success rests on, sensor by sensor."""
     from peginsert.pipelines.occlusion import occlusion_markdown
@@ -414,7 +443,8 @@ def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2
                  if (h := load_histories(results_root, e))}
     summary["budget"] = {label: {seed: {str(u): success_at_updates(h, u) for u in BUDGET_UPDATES}
                                  for seed, h in by_seed.items()} for label, by_seed in histories.items()}
-    lines += _budget_section(histories) + _probe_section(results_root) + _occlusion_section(results_root)
+    lines += _budget_section(histories) + _probe_section(results_root) + _posterior_snr_section(results_root) \
+        + _occlusion_section(results_root)
     adaptation = {m: a for m, e in experiments.items() if (a := load_adaptation(results_root, e))}
     summary["adaptation"] = adaptation
     lines += _adaptation_section(adaptation, out_dir)

@@ -76,6 +76,10 @@ def report(tmp_path_factory):
                                      "cameras,100,0.5,0.3,0.4,1.5,30\n")
     (probe / "summary.json").write_text(json.dumps({"pose_floor": {"rmse_x_mm": 1.1547, "rmse_y_mm": 1.1547,
                                                                    "rmse_yaw_deg": 1.7321}}))
+    (root / "posterior_snr").mkdir()
+    (root / "posterior_snr" / "posterior_snr.csv").write_text(
+        "run,modality,mean_spread,posterior_std,snr\nuntrained,camera_0,0.008,0.8,0.01\nuntrained,pose,0.24,0.8,0.3\n"
+        "gpoe/seed0,pose,0.9,0.12,7.5\n")
     write_csv([_row("sac_cpu (seed0)", "part1", "pcb1", 1.0, 0), _row("sac_cpu (seed0), cameras held", "part1", "pcb1",
                                                                       0.0, 0)], root / "occlusion" / "eval.csv")
     out = root / "chapter4"
@@ -179,6 +183,16 @@ def test_occlusion_section_shows_success_per_held_sensor(report, tmp_path):
     assert f"| sac_cpu (seed0) | 100 [{100 * wilson_interval(trials, trials)[0]:.0f}-100] | 0 [0-" in md
     write_report(tmp_path, tmp_path / "chapter4", reps=10)
     assert "Not run yet (`make results-occlusion`)." in (tmp_path / "chapter4" / "report.md").read_text()
+
+
+def test_posterior_snr_section_gives_spread_std_and_snr_per_run_and_modality(report, tmp_path):
+    md = (report[1] / "report.md").read_text()
+    assert "`results/posterior_snr/`: `realistic` training-env frames" in md and "posterior_snr_thesis" not in md
+    assert "| run | camera_0 | pose |" in md
+    assert "| untrained | 0.0080 / 0.80 (0.010) | 0.2400 / 0.80 (0.300) |" in md
+    assert "| gpoe/seed0 | - | 0.9000 / 0.12 (7.500) |" in md  # a modality a run lacks is "-"
+    write_report(tmp_path, tmp_path / "chapter4", reps=10)
+    assert "Not run yet (`make results-posterior-snr`)." in (tmp_path / "chapter4" / "report.md").read_text()
 
 
 def test_budget_table_reads_success_at_matched_update_counts(report):
