@@ -136,6 +136,7 @@ results-perception-probe-frozen: setup
 SNR_RUNS ?= outputs/experiments/mvdeepmdp_cpu_realistic/seed0 outputs/experiments/mvdeepmdp_cpu_realistic_l2mm_3updates/seed0 \
 	outputs/experiments/mvdeepmdp_naive_realistic_l2mm_3updates/seed0 \
 	outputs/experiments/mvdeepmdp_stopgrad_realistic_l2mm_3updates/seed0 \
+	outputs/experiments/mvdeepmdp_mean_realistic_l2mm_3updates/seed0 \
 	outputs/experiments/mvdeepmdp_gpoe_klbalance_fixedweights_thesis/seed0
 SNR_THESIS_RUNS ?= outputs/experiments/mvdeepmdp_gpoe_klbalance_fixedweights_thesis/seed0 \
 	outputs/experiments/mvdeepmdp_cpu_realistic_l2mm_3updates/seed0
