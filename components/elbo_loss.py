@@ -423,7 +423,7 @@ def make_mvdeepmdp_updater(
       the fused posterior's mean instead (key ``joint_loc``) while the ELBO still samples: not in the thesis, a
       probe of whether the sampling noise of ``z^joint`` hides what a modality's mean adds.
 
-    The returned updater also carries ``policy`` = ``TensorDictSequential(model.policy_module(z_key), actor)``
+    The returned updater also carries ``policy`` = ``TensorDictSequential(model.policy_module(<SAC key>), actor)``
     (raw observations in, ``action`` out; the collection and evaluation policy) and ``sac_modules``.
     """
     from .sac import make_sac_loss, make_sac_modules, make_sac_optimizers

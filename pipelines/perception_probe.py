@@ -197,6 +197,11 @@ def camera_encoders_of(run: str | Path) -> dict[str, nn.Module]:
     return modality_encoders_of(run, CAMERA_KEYS)
 
 
+def _encode_in_chunks(encoder: nn.Module, inputs: np.ndarray, chunk: int = 256) -> list:
+    """`encoder` on `inputs` in chunks of about `chunk` samples (thousands of frames at once would not fit)."""
+    return [encoder(torch.from_numpy(part)) for part in np.array_split(inputs, max(1, len(inputs) // chunk))]
+
+
 def posterior_snr(data: Mapping[str, np.ndarray], encoders: Mapping[str, nn.Module]) -> list[dict[str, float]]:
     """Per modality of an MVDeepMDP run (encoders with a Gaussian head, e.g. `modality_encoders_of(run,
     [*CAMERA_KEYS, "pose"])`): how far the posterior mean moves over the frames against the noise a sample adds.
@@ -210,7 +215,7 @@ def posterior_snr(data: Mapping[str, np.ndarray], encoders: Mapping[str, nn.Modu
             if getattr(encoder, "head", None) is None:
                 raise ValueError(f"{key!r}: the encoder has no Gaussian head (not an MVDeepMDP run)")
             encoder = encoder.eval()
-            outs = [encoder(torch.from_numpy(chunk)) for chunk in np.array_split(data[key], max(1, len(data[key]) // 256))]
+            outs = _encode_in_chunks(encoder, data[key])
             mu, sigma = torch.cat([o[0] for o in outs]), torch.cat([o[1] for o in outs])
             signal, noise = float(mu.std(0).mean()), float(sigma.mean())
             rows.append({"modality": key, "mean_spread": signal, "posterior_std": noise, "snr": signal / noise})
@@ -223,7 +228,7 @@ def frozen_features(data: Mapping[str, np.ndarray], encoders: Mapping[str, nn.Mo
     with torch.no_grad():
         for cam in CAMERA_KEYS:
             encoder = encoders[cam].eval()
-            out = [encoder(torch.from_numpy(chunk)) for chunk in np.array_split(data[cam], max(1, len(data[cam]) // 256))]
+            out = _encode_in_chunks(encoder, data[cam])
             parts.append(torch.cat([o[-1] if isinstance(o, tuple) else o for o in out]))
     return torch.cat(parts, dim=-1)
 
@@ -322,6 +327,14 @@ def plot(rows: Sequence[Mapping[str, Any]], references: Mapping[str, Mapping[str
     plt.close(fig)
 
 
+def _write_rows(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
+    """Rows to CSV, the columns in first-seen order over all rows (a missing field left empty)."""
+    with Path(path).open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(dict.fromkeys(k for r in rows for k in r)), restval="")
+        writer.writeheader()
+        writer.writerows(rows)
+
+
 def load_or_collect(path: Path | None, env_kwargs: Mapping[str, Any], episodes: int, steps: int, *, seed: int = 0,
                     progress: bool = False) -> dict[str, np.ndarray]:
     """`collect`, cached in the .npz `path` (None: no cache). A cache made with other settings is made again."""
@@ -369,19 +382,13 @@ def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: i
         snr_rows = [{"run": name, **row}
                     for name, encoders in {"untrained": reinitialized(next(iter(trained.values())), seed), **trained}.items()
                     for row in posterior_snr(data, encoders)]
-        with (out_dir / "posterior_snr.csv").open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(snr_rows[0]))
-            writer.writeheader()
-            writer.writerows(snr_rows)
+        _write_rows(out_dir / "posterior_snr.csv", snr_rows)
         for row in snr_rows:
             print(f"# posterior SNR {row['run']} {row['modality']}: mean spread {row['mean_spread']:.4f}, "
                   f"std {row['posterior_std']:.3f}, snr {row['snr']:.3f}", flush=True)
     if spread_temperatures:
         spread = embedding_spread(data, spread_temperatures, image_channels=image_channels, seed=seed)
-        with (out_dir / "spread.csv").open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(spread[0]))
-            writer.writeheader()
-            writer.writerows(spread)
+        _write_rows(out_dir / "spread.csv", spread)
         for row in spread:
             print(f"# spread at T={row['temperature']:g}: keypoints {row['keypoint_std']:.4f}, camera embedding "
                   f"{row['camera_embedding_std']:.4f}, pose embedding {row['pose_embedding_std']:.4f}", flush=True)
@@ -393,10 +400,7 @@ def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: i
               f"y {last['rmse_y_mm']:.2f} mm, yaw {last['rmse_yaw_deg']:.2f} deg ({last['seconds']} s)", flush=True)
     chance, floor = chance_rmse(data), pose_floor(env_kwargs)
     if rows:
-        with (out_dir / "probe.csv").open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(dict.fromkeys(k for r in rows for k in r)), restval="")
-            writer.writeheader()
-            writer.writerows(rows)
+        _write_rows(out_dir / "probe.csv", rows)
         plot(rows, {"chance (predict the mean)": chance, "pose floor (hidden error std)": floor}, out_dir / "curve.png")
     summary = {"samples": int(len(data["label"])), "episodes": int(episodes), "steps_per_episode": int(steps),
                "seed": int(seed), "image_channels": list(image_channels), "env": dict(env_kwargs),
