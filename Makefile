@@ -79,6 +79,15 @@ results-sac-cpu-thesis: setup
 	$(EXPERIMENT) sac_cpu_thesis --seeds 0 1 2 --jobs $(CPU_SEED_JOBS) -- pipeline=sac_cpu uncertainty=thesis
 results-sac-cpu-realistic: setup
 	$(EXPERIMENT) sac_cpu_realistic --seeds 0 1 2 --jobs $(CPU_SEED_JOBS) -- pipeline=sac_cpu uncertainty=realistic
+# Issue 8's shortfall at 20k env steps (seed 1 was still rising): the same training with a 30k budget, in its own
+# experiment. The replay buffer goes into each checkpoint, so a seed resumed on another day continues the same run
+# (~1 GB per seed at 30k frames). SAC_LONG_SEEDS picks the seeds.
+SAC_LONG_SEEDS ?= 0 1 2
+SAC_LONG_STEPS ?= 30000
+.PHONY: results-sac-cpu-realistic-30k
+results-sac-cpu-realistic-30k: setup
+	$(EXPERIMENT) sac_cpu_realistic_30k --seeds $(SAC_LONG_SEEDS) --jobs $(CPU_SEED_JOBS) -- pipeline=sac_cpu \
+		uncertainty=realistic train.total_env_steps=$(SAC_LONG_STEPS) train.save_buffer=true
 # Issue 9: MVDeepMDP retrained with the thesis-faithful ELBO (no stop-gradient, Algorithm 7 order), and MoE
 # after its train/eval input fix; thesis cell, part1/pcb1, one seed each.
 results-mvdeepmdp-gpoe-thesis: setup
