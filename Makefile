@@ -58,7 +58,7 @@ BASELINE_METHODS := straight_down random_search spiral_search pose_servo
 .PHONY: results-baselines-thesis results-baselines-realistic results-sac-state-thesis results-sac-state-realistic \
 	results-sac-state-ray-thesis \
 	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-perception-probe results-perception-probe-frozen results-posterior-snr results-occlusion \
-	results-ch3-figures readme \
+	results-ch3-figures readme results-action-sensitivity \
 	results-mvdeepmdp-gpoe-thesis results-mvdeepmdp-moe-thesis results-mvdeepmdp-gpoe-stopgrad-thesis \
 	results-mvdeepmdp-gpoe-klbalance-thesis results-mvdeepmdp-moe-klbalance-thesis \
 	results-mvdeepmdp-gpoe-klbalance-fixedweights-thesis results-kl-balance-probe results-ch3-aggregate \
@@ -136,7 +136,8 @@ results-perception-probe: setup
 # make results-ch4-drq / results-ch4-mvdeepmdp) and on an untrained copy; spread.csv: the untrained camera
 # pathway's spread over the frames per spatial-softmax temperature. A few minutes once the frames are cached.
 PROBE_RUNS ?= outputs/experiments/drq_cpu_realistic/seed0 outputs/experiments/mvdeepmdp_cpu_realistic/seed0 \
-	outputs/experiments/sac_cpu_realistic_ch4/seed0
+	outputs/experiments/sac_cpu_realistic_ch4/seed0 outputs/experiments/deepmdp_cpu_realistic_l2mm_3updates/seed0 \
+	outputs/experiments/mvdeepmdp_cpu_realistic_l2mm_3updates/seed0
 results-perception-probe-frozen: setup
 	$(PY) scripts/perception_probe.py --variants --frozen $(PROBE_RUNS) --spread-temperatures 1 0.3 0.1 0.03 \
 		--eval-at 100 250 500 1000 1500 --threads 1 --out results/perception_probe_frozen --no-progress
@@ -165,6 +166,17 @@ OCCLUSION_TRIALS ?= 30
 results-occlusion: setup
 	$(PY) scripts/occlusion_eval.py $(OCCLUSION_RUNS) --conditions $(OCCLUSION_CONDITIONS) --trials $(OCCLUSION_TRIALS) \
 		--out results/occlusion --no-progress
+# Action sensitivity (scripts/action_sensitivity.py): at every step of SENSITIVITY_TRIALS live TC1 episodes, how far
+# each trained run's action moves with the cameras, the wrench or the pose held, against its spread over the
+# episodes; a failing policy too (checkpoints under outputs/, any env steps: the probes' partial runs included).
+SENSITIVITY_RUNS ?= $(foreach e,sac_cpu_realistic_ch4 drq_cpu_realistic deepmdp_cpu_realistic_l2mm_3updates \
+	mvdeepmdp_cpu_realistic mvdeepmdp_cpu_realistic_3updates mvdeepmdp_cpu_realistic_l2mm_3updates \
+	mvdeepmdp_naive_realistic_l2mm_3updates mvdeepmdp_mean_realistic_l2mm_3updates \
+	mvdeepmdp_stopgrad_realistic_l2mm_3updates,outputs/experiments/$(e)/seed0)
+SENSITIVITY_TRIALS ?= 10
+results-action-sensitivity: setup
+	$(PY) scripts/action_sensitivity.py $(SENSITIVITY_RUNS) --trials $(SENSITIVITY_TRIALS) --out results/action_sensitivity \
+		--no-progress
 readme: setup
 	$(PY) scripts/readme_tables.py
 # Fig. 3.12 / 3.14 / 3.15 for one seed of each trained experiment (thesis: TC7 disturbance, z_init 40 mm).
@@ -286,6 +298,13 @@ results-ch4-drq-sac-protocol-probe: setup
 results-ch4-deepmdp-sac-protocol-probe: setup
 	$(EXPERIMENT) deepmdp_cpu_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=deepmdp_cpu \
 		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 train.updates_per_batch=3
+# Is DeepMDP's latent-model objective what keeps its cameras out? The same run without the transition term (the
+# reward term alone still trains the projection); the buffer goes into the checkpoints, so a resume continues the run.
+.PHONY: results-ch4-deepmdp-no-transition-probe
+results-ch4-deepmdp-no-transition-probe: setup
+	$(EXPERIMENT) deepmdp_notransition_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- \
+		pipeline=deepmdp_cpu uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 \
+		train.updates_per_batch=3 loss.transition_coef=0.0 train.save_buffer=true
 # Figs. 4.5 / 4.7 / 4.8: MVDeepMDP variants (the gPoE / none / independent member is results-ch4-mvdeepmdp),
 # each evaluated zero-shot on Table 4.2 (transferability); 3 seeds for the fusions, CH4_VARIANT_SEEDS (2) else.
 CH4_VARIANT_SEEDS ?= 0 1

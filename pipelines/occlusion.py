@@ -33,7 +33,7 @@ from peginsert.envs import make_env
 from peginsert.envs.mdp import CAMERA_KEYS
 
 __all__ = ["CONDITIONS", "REFERENCE_SEED", "Condition", "HeldAtReset", "HeldObservation", "OccludedPolicy",
-           "OccludedPolicyFactory", "condition_label", "evaluate_occluded", "held_transform", "occlusion_markdown", "plot_occlusion",
+           "OccludedPolicyFactory", "condition_label", "condition_transform", "evaluate_occluded", "held_transform", "occlusion_markdown", "plot_occlusion",
            "reference_observation", "split_method", "wilson_interval", "write_occlusion_markdown"]
 
 
@@ -142,6 +142,20 @@ class OccludedPolicyFactory:
         return OccludedPolicy(self.factory(env), self.held)
 
 
+def condition_transform(name: str, *, part: str, board: str | None,
+                        env_kwargs: Mapping[str, Any] | None = None) -> Transform | None:
+    """The transform that holds condition `name`'s keys (None for "none"); a "reference" condition reads its
+    values from test case 1's reference episode of the cell."""
+    if name not in CONDITIONS:
+        raise ValueError(f"unknown occlusion condition {name!r}; choose from {list(CONDITIONS)}")
+    condition = CONDITIONS[name]
+    if not condition.keys:
+        return None
+    if condition.source == "episode":
+        return Compose(*(HeldAtReset(k) for k in condition.keys))
+    return held_transform(reference_observation(condition.keys, part=part, board=board, env_kwargs=env_kwargs))
+
+
 def evaluate_occluded(policy_factory, conditions: Sequence[str], *, part: str, board: str | None,
                       test_cases: Sequence[int], trials: int, seed: int = 0, method: str = "policy",
                       env_kwargs: Mapping[str, Any] | None = None, progress: bool = True,
@@ -155,13 +169,8 @@ def evaluate_occluded(policy_factory, conditions: Sequence[str], *, part: str, b
         raise ValueError(f"unknown occlusion condition(s) {unknown}; choose from {list(CONDITIONS)}")
     rows: list[dict[str, Any]] = []
     for name in conditions:
-        condition = CONDITIONS[name]
-        factory = policy_factory
-        if condition.source == "episode":
-            factory = OccludedPolicyFactory(policy_factory, Compose(*(HeldAtReset(k) for k in condition.keys)))
-        elif condition.keys:
-            reference = reference_observation(condition.keys, part=part, board=board, env_kwargs=env_kwargs)
-            factory = OccludedPolicyFactory(policy_factory, held_transform(reference))
+        held = condition_transform(name, part=part, board=board, env_kwargs=env_kwargs)
+        factory = policy_factory if held is None else OccludedPolicyFactory(policy_factory, held)
         rows += evaluate(factory, parts=[part], boards=[board], test_cases=list(test_cases), trials=int(trials),
                          seed=int(seed), env_kwargs=env_kwargs, progress=progress, workers=workers,
                          method_name=condition_label(method, name))

@@ -35,6 +35,14 @@ ROOT = Path(__file__).resolve().parents[1]
 BASE_OVERRIDES = ["pipeline=mvdeepmdp_cpu", "uncertainty=realistic"]
 
 
+def _run_name(source: str, with_method: bool = False) -> str:
+    """experiment/seed of a run (its checkpoints/last.pt sits under the seed dir), unique where two runs of one
+    method are compared; `with_method` puts the pipeline's label first."""
+    run_cfg, checkpoint = load_run_config(source)
+    name = "/".join(checkpoint.parts[-4:-2])
+    return f"{run_label(run_cfg)}: {name}" if with_method else name
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--episodes", type=int, default=600, help="episodes of the training env (default 600)")
@@ -66,12 +74,8 @@ def main(argv=None) -> dict:
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base=None):
         cfg = compose(config_name="train", overrides=[*BASE_OVERRIDES, *args.overrides])
     env_kwargs = OmegaConf.to_container(cfg.env, resolve=True)
-    frozen = {}
-    for source in args.frozen:
-        run_cfg, checkpoint = load_run_config(source)
-        frozen[f"{run_label(run_cfg)} ({checkpoint.parent.parent.name})"] = source
-    # snr rows compare variants of one method: named by experiment/seed (checkpoints/last.pt under the seed dir)
-    snr = {"/".join(load_run_config(source)[1].parts[-4:-2]): source for source in args.posterior_snr}
+    frozen = {_run_name(source, with_method=True): source for source in args.frozen}
+    snr = {_run_name(source): source for source in args.posterior_snr}
     summary = run(Path(args.out), env_kwargs, episodes=args.episodes, steps=args.steps, eval_at=args.eval_at,
                   variants=[v for v in VARIANTS if v.name in args.variants], frozen=frozen,
                   image_channels=list(cfg.model.image_channels),

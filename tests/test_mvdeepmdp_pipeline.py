@@ -318,3 +318,20 @@ def test_occlusion_eval_script_writes_and_resumes(trained_run, tmp_path, capsys)
     assert load_rows(tmp_path / "eval.csv") == rows and (tmp_path / "occlusion.png").stat().st_size > 0
     assert "| run | none | cameras held |" in (tmp_path / "occlusion.md").read_text()
     assert script.main(argv) == rows and "every condition already in" in capsys.readouterr().out
+
+
+def test_probe_and_sensitivity_scripts_name_runs_by_experiment_and_seed(trained_run, tmp_path, capsys):
+    run_dir, _ = trained_run
+    name = f"gpoe: {run_dir.parent.name}/{run_dir.name}"  # two runs of one method stay apart
+    summary = _script("perception_probe").main(
+        ["--variants", "--frozen", str(run_dir), "--episodes", "4", "--steps", "1", "--eval-at", "1",
+         "--frames", str(tmp_path / "frames.npz"), "--out", str(tmp_path / "probe"), "--no-progress"])
+    assert set(summary["final"]) == {"frozen: untrained", f"frozen: {name}"}
+    script = _script("action_sensitivity")
+    argv = [str(run_dir), "--conditions", "cameras", "pose", "--trials", "1", "--out", str(tmp_path / "s"),
+            "--no-progress"]
+    rows = script.main(argv)
+    assert [(r["method"], r["condition"]) for r in rows] == [(name, "cameras"), (name, "pose")]
+    assert rows[0]["steps"] == rows[1]["steps"] >= 1 and rows[0]["action_spread"] == rows[1]["action_spread"]
+    assert f"| {name} | 1 | 1 |" in (tmp_path / "s" / "sensitivity.md").read_text()
+    assert script.main(argv) == rows and "already in" in capsys.readouterr().out
