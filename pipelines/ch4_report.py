@@ -364,6 +364,16 @@ def load_separation(results_root: str | Path, experiment: str) -> dict[str, floa
     return out
 
 
+def _action_sensitivity_section(results_root: str | Path) -> list[str]:
+    """`make results-action-sensitivity`: which sensors a trained run's action reads, working policy or not."""
+    from peginsert.pipelines.action_sensitivity import load_sensitivity_rows, sensitivity_markdown
+
+    path = Path(results_root) / "action_sensitivity" / "sensitivity.csv"
+    if not path.exists():
+        return ["## Action sensitivity", "", "Not run yet (`make results-action-sensitivity`).", ""]
+    return [sensitivity_markdown(load_sensitivity_rows(path), heading="##"), ""]
+
+
 def _latents_section(separation: Mapping[str, Mapping[str, float]], figure: Path | None) -> list[str]:
     """Fig. 4.6 as a number: part silhouette of each method's latents, and the thesis' reading checked on it."""
     lines = ["## Latents per part (Fig. 4.6)", "",
@@ -444,7 +454,7 @@ def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2
     summary["budget"] = {label: {seed: {str(u): success_at_updates(h, u) for u in BUDGET_UPDATES}
                                  for seed, h in by_seed.items()} for label, by_seed in histories.items()}
     lines += _budget_section(histories) + _probe_section(results_root) + _posterior_snr_section(results_root) \
-        + _occlusion_section(results_root)
+        + _occlusion_section(results_root) + _action_sensitivity_section(results_root)
     adaptation = {m: a for m, e in experiments.items() if (a := load_adaptation(results_root, e))}
     summary["adaptation"] = adaptation
     lines += _adaptation_section(adaptation, out_dir)

@@ -241,6 +241,9 @@ def train_frozen_probe(data: Mapping[str, np.ndarray], encoders: Mapping[str, nn
     features = frozen_features(data, encoders)
     spread = features.std(0)
     stats = {"embedding_std": float(spread.mean()), "embedding_dead_fraction": float((spread < DEAD_STD).float().mean())}
+    # per camera too: a policy may live on one camera while the other's embedding is flat
+    widths = [encoders[cam].out_features for cam in CAMERA_KEYS]
+    stats.update({f"embedding_std_{cam}": float(part.mean()) for cam, part in zip(CAMERA_KEYS, spread.split(widths))})
     # standardised per dimension over all frames (no label is used): the probe asks what the embedding holds,
     # not at which scale; a collapsed embedding (tiny spread) would otherwise look empty to Adam at this lr
     features = (features - features.mean(0)) / features.std(0).clamp_min(1e-8)

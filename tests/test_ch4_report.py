@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from peginsert.pipelines.action_sensitivity import write_sensitivity_rows
 from peginsert.pipelines.ch4_report import (
     BUDGET_RUNS,
     EXPERIMENTS,
@@ -82,6 +83,11 @@ def report(tmp_path_factory):
         "gpoe/seed0,pose,0.9,0.12,7.5\n")
     write_csv([_row("sac_cpu (seed0)", "part1", "pcb1", 1.0, 0), _row("sac_cpu (seed0), cameras held", "part1", "pcb1",
                                                                       0.0, 0)], root / "occlusion" / "eval.csv")
+    sensitivity = [{"method": "sac_cpu: sac/seed0", "part": "part1", "board": "pcb1", "test_case": 1, "trials": 10,
+                    "success_rate": 0.9, "condition": condition, "steps": 400, "action_abs_mean": 0.5,
+                    "action_change": change, "action_spread": 0.8, "relative_change": change / 0.8}
+                   for condition, change in (("cameras", 1.6), ("pose", 0.4))]
+    write_sensitivity_rows(sensitivity, root / "action_sensitivity" / "sensitivity.csv")
     out = root / "chapter4"
     summary = write_report(root, out, reps=100)
     return root, out, summary
@@ -183,6 +189,14 @@ def test_occlusion_section_shows_success_per_held_sensor(report, tmp_path):
     assert f"| sac_cpu (seed0) | 100 [{100 * wilson_interval(trials, trials)[0]:.0f}-100] | 0 [0-" in md
     write_report(tmp_path, tmp_path / "chapter4", reps=10)
     assert "Not run yet (`make results-occlusion`)." in (tmp_path / "chapter4" / "report.md").read_text()
+
+
+def test_action_sensitivity_section_gives_relative_and_absolute_change_per_held_sensor(report, tmp_path):
+    md = (report[1] / "report.md").read_text()
+    assert "## Action sensitivity" in md and "| cameras held | pose held |" in md
+    assert "| sac_cpu: sac/seed0 | 1 | 10 | 90 | 0.50 | 0.800 | 2.00 (1.600) | 0.50 (0.400) |" in md
+    write_report(tmp_path, tmp_path / "chapter4", reps=10)
+    assert "Not run yet (`make results-action-sensitivity`)." in (tmp_path / "chapter4" / "report.md").read_text()
 
 
 def test_posterior_snr_section_gives_spread_std_and_snr_per_run_and_modality(report, tmp_path):

@@ -283,6 +283,9 @@ def test_perception_probe_reads_the_frozen_camera_encoders_of_a_run(trained_run)
     spread = features.std(0)
     assert rows[0]["embedding_std"] == pytest.approx(float(spread.mean()))
     assert rows[0]["embedding_dead_fraction"] == pytest.approx(float((spread < 1e-3).float().mean()))
+    width = encoders["camera_0"].out_features
+    assert rows[0]["embedding_std_camera_0"] == pytest.approx(float(spread[:width].mean()))
+    assert rows[0]["embedding_std_camera_1"] == pytest.approx(float(spread[width:].mean()))
     assert not any(p.grad is not None for e in encoders.values() for p in e.parameters()), "the encoders moved"
     # the posterior SNR reads the run's own camera and state encoders (symlog: one "state" key), Gaussian heads included
     with_state = modality_encoders_of(run_dir, ["camera_0", "camera_1", "state"])
