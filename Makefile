@@ -137,7 +137,7 @@ results-perception-probe: setup
 # pathway's spread over the frames per spatial-softmax temperature. A few minutes once the frames are cached.
 PROBE_RUNS ?= outputs/experiments/drq_cpu_realistic/seed0 outputs/experiments/mvdeepmdp_cpu_realistic/seed0 \
 	outputs/experiments/sac_cpu_realistic_ch4/seed0 outputs/experiments/deepmdp_cpu_realistic_l2mm_3updates/seed0 \
-	outputs/experiments/mvdeepmdp_cpu_realistic_l2mm_3updates/seed0
+	outputs/experiments/mvdeepmdp_cpu_realistic_l2mm_3updates/seed0 outputs/experiments/sac_cpu_realistic_30k/seed1
 results-perception-probe-frozen: setup
 	$(PY) scripts/perception_probe.py --variants --frozen $(PROBE_RUNS) --spread-temperatures 1 0.3 0.1 0.03 \
 		--eval-at 100 250 500 1000 1500 --threads 1 --out results/perception_probe_frozen --no-progress
@@ -169,10 +169,10 @@ results-occlusion: setup
 # Action sensitivity (scripts/action_sensitivity.py): at every step of SENSITIVITY_TRIALS live TC1 episodes, how far
 # each trained run's action moves with the cameras, the wrench or the pose held, against its spread over the
 # episodes; a failing policy too (checkpoints under outputs/, any env steps: the probes' partial runs included).
-SENSITIVITY_RUNS ?= $(foreach e,sac_cpu_realistic_ch4 drq_cpu_realistic deepmdp_cpu_realistic_l2mm_3updates \
-	mvdeepmdp_cpu_realistic mvdeepmdp_cpu_realistic_3updates mvdeepmdp_cpu_realistic_l2mm_3updates \
-	mvdeepmdp_naive_realistic_l2mm_3updates mvdeepmdp_mean_realistic_l2mm_3updates \
-	mvdeepmdp_stopgrad_realistic_l2mm_3updates,outputs/experiments/$(e)/seed0)
+SENSITIVITY_RUNS ?= $(foreach r,sac_cpu_realistic_ch4/seed0 sac_cpu_realistic_30k/seed1 drq_cpu_realistic/seed0 \
+	deepmdp_cpu_realistic_l2mm_3updates/seed0 mvdeepmdp_cpu_realistic/seed0 mvdeepmdp_cpu_realistic_3updates/seed0 \
+	mvdeepmdp_cpu_realistic_l2mm_3updates/seed0 mvdeepmdp_naive_realistic_l2mm_3updates/seed0 \
+	mvdeepmdp_mean_realistic_l2mm_3updates/seed0 mvdeepmdp_stopgrad_realistic_l2mm_3updates/seed0,outputs/experiments/$(r))
 SENSITIVITY_TRIALS ?= 10
 results-action-sensitivity: setup
 	$(PY) scripts/action_sensitivity.py $(SENSITIVITY_RUNS) --trials $(SENSITIVITY_TRIALS) --out results/action_sensitivity \
