@@ -65,9 +65,10 @@ def test_critic_update_equals_the_old_sac_updater(env, sac_batch, pixels):
     torch.manual_seed(4)
     stats = up.update(sac_batch.clone())
     golden = GOLDEN["sac_pixels" if pixels else "sac_state"]
-    # Bitwise when the file runs alone; in the full suite other modules set torch's thread count, which
-    # reorders the convolutions' float reductions (differences ~1e-16 relative), hence rtol 1e-12.
-    same = dict(rtol=1e-12, atol=0)
+    # Bitwise on the machine that recorded the golden values. Elsewhere the float32 convolution kernels that
+    # oneDNN picks for the CPU's instruction set (and torch's thread count) reorder reductions: one float32 ulp
+    # (~6e-8 relative) apart, hence rtol 1e-6 for pixels; a changed update moves these sums by far more.
+    same = dict(rtol=1e-6 if pixels else 1e-12, atol=0)
 
     def check(tensors, key):
         torch.testing.assert_close(torch.tensor(_fingerprint(tensors)), torch.tensor(golden[key]), **same)
