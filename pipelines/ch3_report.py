@@ -44,7 +44,7 @@ from peginsert.pipelines.evaluation import display_name
 from peginsert.pipelines.readme_tables import METHOD_LABELS, experiment_rows, format_cell, results_table
 from peginsert.pipelines.report import SUCCESS_KEY, first_reaching
 
-__all__ = ["AGENTS", "CHECKS", "LARGE_DISTURBANCE_CASES", "PRESETS", "THRESHOLD", "Check", "PresetData",
+__all__ = ["AGENTS", "CHECKS", "ROLES", "check_replacements", "experiment_names", "LARGE_DISTURBANCE_CASES", "PRESETS", "THRESHOLD", "Check", "PresetData",
            "evaluate_checks", "load_history", "load_preset", "plot_learning_curves", "plot_test_cases",
            "vision_vs_state", "write_report"]
 
@@ -130,6 +130,10 @@ class PresetData:
     cells: dict[tuple[str, str, int], dict[str, dict[str, dict]]]
     baselines: list[str]  # scripted methods in their first-seen order
     agents: list[str]  # agents with evaluation rows
+    names: dict[str, str] = dataclasses.field(default_factory=dict)  # role -> experiment read (experiment_names)
+
+    def folder(self, role: str) -> str:
+        return f"results/{self.names.get(role, f'{role}_{self.preset}')}/"
 
     @property
     def groups(self) -> list[tuple[str, str]]:
@@ -176,14 +180,33 @@ class PresetData:
         return math.nan if s is None else s["mean"]
 
 
-def load_preset(results: str | Path, preset: str, notes: list[str] | None = None) -> PresetData:
-    """Read `baselines_<preset>`, `sac_state_<preset>`, `sac_cpu_<preset>`; missing ones are noted and skipped."""
+ROLES = ("baselines", *AGENTS)
+
+
+def experiment_names(preset: str, replace: Mapping[str, str] | None = None) -> dict[str, str]:
+    """role -> the experiment read for it: `<role>_<preset>`, or what `replace` maps that name to (e.g.
+    ``{"sac_cpu_realistic": "sac_cpu_realistic_30k"}``: the same training with a longer budget)."""
+    names = {role: f"{role}_{preset}" for role in ROLES}
+    return {role: (replace or {}).get(name, name) for role, name in names.items()}
+
+
+def check_replacements(replace: Mapping[str, str], presets: Sequence[str] = PRESETS) -> None:
+    """Every key of `replace` must be a default experiment name of one of `presets`."""
+    allowed = sorted(f"{role}_{p}" for p in presets for role in ROLES)
+    unknown = sorted(set(replace) - set(allowed))
+    if unknown:
+        raise ValueError(f"cannot replace experiment(s) {unknown}: the report reads {allowed}")
+
+
+def load_preset(results: str | Path, preset: str, notes: list[str] | None = None,
+                replace: Mapping[str, str] | None = None) -> PresetData:
+    """Read `baselines_<preset>`, `sac_state_<preset>`, `sac_cpu_<preset>` (or their replacements, see
+    `experiment_names`); missing ones are noted and skipped."""
     results = Path(results)
     notes = [] if notes is None else notes
     experiments: dict[str, dict | None] = {}
     rows: list[tuple[str, dict]] = []
-    for role in ("baselines", *AGENTS):
-        name = f"{role}_{preset}"
+    for role, name in experiment_names(preset, replace).items():
         exp = _load_experiment(results, name)
         experiments[role] = exp
         if exp is None:
@@ -202,7 +225,7 @@ def load_preset(results: str | Path, preset: str, notes: list[str] | None = None
         target = agents if row["method"] in AGENTS else baselines
         if row["method"] not in target:
             target.append(row["method"])
-    return PresetData(preset, experiments, rows, cells, baselines, agents)
+    return PresetData(preset, experiments, rows, cells, baselines, agents, experiment_names(preset, replace))
 
 
 # --- acceptance checks (issue 8) ---------------------------------------------------------------------------
@@ -227,7 +250,7 @@ class Check:
 
 
 def _finish(id_, data: PresetData, title, numbers, failures, missing, values, need=()) -> Check:
-    absent = [f"results/{role}_{data.preset}/" for role in need if data.experiments.get(role) is None]
+    absent = [data.folder(role) for role in need if data.experiments.get(role) is None]
     missing = absent or missing  # a missing experiment, not each of its cells
     status = "FAIL" if failures else "SKIP" if missing else "PASS"
     return Check(id_, data.preset, title, status, numbers or "-", failures, missing, values)
@@ -419,7 +442,7 @@ def _minutes(v) -> str:
 def _vision_markdown(data: PresetData, vs: dict) -> list[str]:
     thr = vs["threshold"]
     lines = ["### Vision vs state (Fig. 3.10, §3.5.4)", ""]
-    absent = [f"results/{a}_{data.preset}/" for a in AGENTS if data.experiments.get(a) is None]
+    absent = [data.folder(a) for a in AGENTS if data.experiments.get(a) is None]
     if absent:
         lines += [f"Missing: {', '.join(absent)}; the comparison needs both agents.", ""]
     lines += [f"First time the rolling training success rate (`{SUCCESS_KEY}`, history.csv) reaches {thr:g}:", "",
@@ -603,8 +626,11 @@ def _cells_summary(data: PresetData) -> dict:
 
 
 def write_report(results: str | Path = "results", out: str | Path = "results/chapter3",
-                 presets: Sequence[str] = PRESETS, log: Callable[[str], None] | None = print) -> dict:
-    """Write report.md, the PNGs and summary.json to `out`; returns the summary (as written)."""
+                 presets: Sequence[str] = PRESETS, log: Callable[[str], None] | None = print,
+                 replace: Mapping[str, str] | None = None) -> dict:
+    """Write report.md, the PNGs and summary.json to `out`; returns the summary (as written). `replace` maps
+    default experiment names to the ones read instead (`experiment_names`)."""
+    check_replacements(replace or {}, presets)
     results, out = Path(results), Path(out)
     out.mkdir(parents=True, exist_ok=True)
     notes: list[str] = []
@@ -617,11 +643,12 @@ def write_report(results: str | Path = "results", out: str | Path = "results/cha
     summary: dict[str, Any] = {"results": str(results), "threshold": THRESHOLD, "presets": {}, "notes": notes}
     for preset in presets:
         start = len(notes)
-        data = load_preset(results, preset, notes)
+        data = load_preset(results, preset, notes, replace)
+        names = experiment_names(preset, replace)
         md += [f"## Uncertainty preset `{preset}`", ""]
         found = []
         for role, exp in data.experiments.items():
-            name = f"{role}_{preset}"
+            name = names[role]
             if exp is None:
                 found.append(f"`{name}` (missing: skipped)")
             else:
@@ -652,7 +679,7 @@ def write_report(results: str | Path = "results", out: str | Path = "results/cha
             md += ["", f"![learning curves]({figures['learning_curves']})"]
         md.append("")
         summary["presets"][preset] = {
-            "experiments": {f"{role}_{preset}": (None if exp is None else
+            "experiments": {names[role]: (None if exp is None else
                                                  {"runs": sorted(set(exp["runs"]) | {r for r, _ in exp["rows"]},
                                                                  key=_natural_key),
                                                   "run_summaries": {r: v["summary"] for r, v in exp["runs"].items()}})

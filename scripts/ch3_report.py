@@ -4,6 +4,7 @@ vs state comparison and the figures.
 
     python scripts/ch3_report.py                                   # results/ -> results/chapter3/
     python scripts/ch3_report.py --results results --out results/chapter3
+    python scripts/ch3_report.py --experiment sac_cpu_realistic=sac_cpu_realistic_30k   # another budget's runs
 
 Reads results/baselines_<preset>/, results/sac_state_<preset>/ and results/sac_cpu_<preset>/ for the
 presets thesis and realistic (missing experiments are skipped with a note) and writes report.md,
@@ -27,10 +28,17 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=None, help="output folder (default: <results>/chapter3)")
     p.add_argument("--presets", nargs="+", default=list(PRESETS), choices=PRESETS,
                    help="uncertainty presets to report (default: all)")
+    p.add_argument("--experiment", action="append", default=[], metavar="DEFAULT=NAME",
+                   help="read results/NAME/ in place of the default experiment DEFAULT, e.g. "
+                        "sac_cpu_realistic=sac_cpu_realistic_30k (repeatable)")
     args = p.parse_args(argv)
+    bad = [e for e in args.experiment if e.count("=") != 1 or "" in e.split("=")]
+    if bad:
+        p.error(f"--experiment takes DEFAULT=NAME, got {bad}")
+    replace = dict(e.split("=") for e in args.experiment)
     out = Path(args.out) if args.out else Path(args.results) / "chapter3"
     try:
-        summary = write_report(args.results, out, presets=args.presets)
+        summary = write_report(args.results, out, presets=args.presets, replace=replace)
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

@@ -210,3 +210,29 @@ def test_vision_faster_when_more_seeds_converge(tmp_path):
     _experiment(root, "sac_state_realistic", {f"seed{k}": (_rows("sac_state", [50] * 7, [2.0] * 7), _history(r))
                                               for k, r in enumerate([3000, None, 4000])}, tmp_path / "again")
     assert vision_vs_state(load_preset(root, "realistic"))["vision_converges_faster"] is False
+
+
+def test_an_experiment_can_replace_a_default_one(results, tmp_path, capsys):
+    """--experiment sac_cpu_realistic=sac_cpu_realistic_30k: the checks read the replacement's rows and the
+    report names it; the default experiment's rows are not read. An unknown default name is an error."""
+    _experiment(results, "sac_cpu_realistic_30k", {
+        f"seed{k}": (_rows("sac_cpu", [80 + k] * 7, [1.0] * 7), _history(4000)) for k in range(2)}, tmp_path / "30k")
+    out = tmp_path / "chapter3_30k"
+    main = _script("ch3_report").main
+    assert main(["--results", str(results), "--out", str(out), "--presets", "realistic",
+                 "--experiment", "sac_cpu_realistic=sac_cpu_realistic_30k"]) == 0
+    md = (out / "report.md").read_text()
+    assert "`sac_cpu_realistic_30k` (2 runs: seed0, seed1)" in md and "`sac_cpu_realistic` (" not in md
+    assert _line(md, "- sac_cpu (mean over 2 seeds) >= 90 %") == (
+        "- sac_cpu (mean over 2 seeds) >= 90 % on TC1, TC2, TC4: TC1 80.5, TC2 80.5, TC4 80.5; "
+        "fails: sac_cpu TC1 80.5 < 90, sac_cpu TC2 80.5 < 90, sac_cpu TC4 80.5 < 90 → **FAIL**")
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["presets"]["realistic"]["experiments"]) == \
+        {"baselines_realistic", "sac_state_realistic", "sac_cpu_realistic_30k"}
+
+    capsys.readouterr()
+    assert main(["--results", str(results), "--out", str(out), "--experiment", "sac_cpu_hard=x"]) == 1
+    err = capsys.readouterr().err
+    assert "cannot replace experiment(s) ['sac_cpu_hard']" in err and "sac_cpu_realistic" in err
+    with pytest.raises(SystemExit):
+        main(["--results", str(results), "--out", str(out), "--experiment", "sac_cpu_realistic"])
