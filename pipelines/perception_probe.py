@@ -13,7 +13,8 @@ gradient steps the representation learners' own camera encoder (the `mvdeepmdp_c
   random shift), held-out RMSE per label after each of `eval_at` updates; the split is by episode;
 * `train_frozen_probe`: the same head on the frozen camera encoders of a trained RL run (`camera_encoders_of`)
   or of a freshly initialised copy: what that representation already holds of the offset;
-* `run`: all of it into `probe.csv`, `summary.json` and `curve.png` (frames cached by `load_or_collect`).
+* `run`: all of it into `probe.csv`, `summary.json` and `curve.png` (frames cached by `load_or_collect`;
+  with `resume`, an earlier call's rows stay and only what they lack is probed, `kept_rows`).
 
 The reading: pose alone cannot beat the hidden error's own spread (the pose floor, e / sqrt(3): 1.15 mm and
 1.73 deg for U(-2, 2) mm / U(-3, 3) deg); how far below it the camera probes get, and at which update count,
@@ -40,7 +41,7 @@ from torch import nn
 from peginsert.envs.mdp import CAMERA_KEYS
 
 __all__ = ["LABELS", "VARIANTS", "ProbeVariant", "camera_encoders_of", "collect", "embedding_spread", "fit", "frozen_features",
-           "load_or_collect", "modality_encoders_of", "pose_floor", "posterior_snr", "reinitialized", "run",
+           "kept_rows", "load_or_collect", "modality_encoders_of", "pose_floor", "posterior_snr", "reinitialized", "run",
            "train_frozen_probe", "train_probe", "xy_rmse"]
 
 LABELS = ("x_mm", "y_mm", "yaw_deg")  # the tool relative to the real board: what the pose does not show
@@ -355,20 +356,62 @@ def load_or_collect(path: Path | None, env_kwargs: Mapping[str, Any], episodes: 
     return data
 
 
+#: the settings a kept probe.csv row was made with (summary.json); a resumed call must match all of them
+RESUME_SETTINGS = ("samples", "episodes", "steps_per_episode", "seed", "image_channels", "env")
+
+
+def _parse(value: str) -> Any:
+    for kind in (int, float):
+        try:
+            return kind(value)
+        except ValueError:
+            pass
+    return value
+
+
+def kept_rows(out_dir: Path, settings: Mapping[str, Any], eval_at: Sequence[int]) -> tuple[list[dict], dict]:
+    """(rows, summary) of an earlier call into `out_dir` whose settings equal `settings` and whose every variant
+    was measured at `eval_at`; ([], {}) without one. Another setting is an error: the rows would not compare."""
+    csv_path, summary_path = out_dir / "probe.csv", out_dir / "summary.json"
+    if not (csv_path.exists() and summary_path.exists()):
+        return [], {}
+    saved = json.loads(summary_path.read_text())
+    settings = json.loads(json.dumps(dict(settings)))  # tuples as lists, as summary.json holds them
+    differ = [k for k in RESUME_SETTINGS if saved.get(k) != settings[k]]
+    with csv_path.open(newline="") as f:
+        rows = [{k: _parse(v) for k, v in row.items() if v != ""} for row in csv.DictReader(f)]
+    measured = {}
+    for row in rows:
+        measured.setdefault(row["variant"], []).append(row["updates"])
+    if any(updates != sorted(eval_at) for updates in measured.values()):
+        differ.append("eval_at")
+    if differ:
+        raise ValueError(f"cannot resume {csv_path}: its {differ} differ from this call's "
+                         f"({', '.join(f'{k}={settings.get(k, sorted(eval_at))!r}' for k in differ)}); "
+                         "delete it or call without resume")
+    return rows, saved
+
+
 def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: int, eval_at: Sequence[int],
         variants: Sequence[ProbeVariant] = VARIANTS, frozen: Mapping[str, str | Path] | None = None,
         image_channels: Sequence[int] = (16, 32, 32, 32), frames: Path | None = None,
         spread_temperatures: Sequence[float] = (), snr: Mapping[str, str | Path] | None = None, seed: int = 0,
-        progress: bool = True) -> dict[str, Any]:
+        progress: bool = True, resume: bool = False) -> dict[str, Any]:
     """Collect (or load `frames`), train every variant, and with `frozen` ({name: run dir}) a head on each run's
     frozen camera encoders plus one on a freshly initialised copy of the first; write probe.csv / summary.json /
     curve.png, with `spread_temperatures` spread.csv (`embedding_spread`) and with `snr` ({name: MVDeepMDP run
-    dir}) posterior_snr.csv (`posterior_snr` of the cameras and the pose, and of an untrained copy of the first)."""
+    dir}) posterior_snr.csv (`posterior_snr` of the cameras and the pose, and of an untrained copy of the first).
+    With `resume`, the rows of an earlier call with the same settings (`kept_rows`) stay, and variants they
+    already hold are not probed again: runs whose checkpoints are gone keep their rows while new runs are added."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     data = load_or_collect(frames, env_kwargs, episodes, steps, seed=seed, progress=progress)
     collect_s = time.perf_counter() - t0
+    settings = {"samples": int(len(data["label"])), "episodes": int(episodes), "steps_per_episode": int(steps),
+                "seed": int(seed), "image_channels": list(image_channels), "env": dict(env_kwargs)}
+    kept, saved = kept_rows(out_dir, settings, eval_at) if resume else ([], {})
+    done = {row["variant"] for row in kept}
     jobs = [(v.name, lambda v=v: train_probe(data, v, eval_at=eval_at, image_channels=image_channels, seed=seed))
             for v in variants]
     if frozen:
@@ -379,6 +422,9 @@ def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: i
                  for name, enc in encoders.items()]
     if not jobs and not snr:
         raise ValueError("nothing to probe: give at least one variant, frozen run or snr run")
+    for name in sorted(done & {name for name, _ in jobs}):
+        print(f"# {name}: already in {out_dir / 'probe.csv'}: kept", flush=True)
+    jobs = [(name, job) for name, job in jobs if name not in done]
     if snr:
         keys = [*CAMERA_KEYS, "pose"]
         trained = {name: modality_encoders_of(run, keys) for name, run in snr.items()}
@@ -395,7 +441,7 @@ def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: i
         for row in spread:
             print(f"# spread at T={row['temperature']:g}: keypoints {row['keypoint_std']:.4f}, camera embedding "
                   f"{row['camera_embedding_std']:.4f}, pose embedding {row['pose_embedding_std']:.4f}", flush=True)
-    rows: list[dict] = []
+    rows: list[dict] = list(kept)
     for name, job in jobs:
         rows += job()
         last = rows[-1]
@@ -405,9 +451,9 @@ def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: i
     if rows:
         _write_rows(out_dir / "probe.csv", rows)
         plot(rows, {"chance (predict the mean)": chance, "pose floor (hidden error std)": floor}, out_dir / "curve.png")
-    summary = {"samples": int(len(data["label"])), "episodes": int(episodes), "steps_per_episode": int(steps),
-               "seed": int(seed), "image_channels": list(image_channels), "env": dict(env_kwargs),
-               "variants": [asdict(v) for v in variants], "frozen": {k: str(v) for k, v in (frozen or {}).items()},
+    summary = {**settings, "eval_at": sorted(eval_at),
+               "variants": [asdict(v) for v in variants],
+               "frozen": {**saved.get("frozen", {}), **{k: str(v) for k, v in (frozen or {}).items()}},
                "snr": {k: str(v) for k, v in (snr or {}).items()},
                "chance": chance, "pose_floor": floor,
                "final": {r["variant"]: {k: r[k] for k in r if k.startswith("rmse_")}

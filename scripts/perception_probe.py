@@ -64,6 +64,9 @@ def main(argv=None) -> dict:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     p.add_argument("--out", default=str(ROOT / "results" / "perception_probe"))
+    p.add_argument("--resume", action="store_true",
+                   help="keep the rows of --out's probe.csv (same frames, seed and --eval-at; else an error) and "
+                        "probe only the variants and runs it lacks: add a run while others' checkpoints are gone")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("overrides", nargs="*", help="hydra overrides of the training config (after --)")
     args = p.parse_args(argv)
@@ -81,7 +84,7 @@ def main(argv=None) -> dict:
                   image_channels=list(cfg.model.image_channels),
                   frames=None if args.frames == "none" else Path(args.frames),
                   spread_temperatures=args.spread_temperatures, snr=snr, seed=args.seed,
-                  progress=not args.no_progress)
+                  progress=not args.no_progress, resume=args.resume)
     print(f"wrote {args.out}: {summary['samples']} samples; pose floor "
           + ", ".join(f"{k.removeprefix('rmse_')} {v:.2f}" for k, v in summary["pose_floor"].items()))
     return summary

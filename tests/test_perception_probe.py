@@ -129,3 +129,24 @@ def test_posterior_snr_is_the_spread_of_the_mean_over_the_posterior_std():
     assert rows[1]["snr"] == pytest.approx(float(camera_mu.std(0).mean()) / 0.5, rel=1e-5)
     with pytest.raises(ValueError, match="no Gaussian head"):
         posterior_snr(data, {"pose": _LinearGaussian(weight, 0.5, head=False)})
+
+
+def test_resume_keeps_the_earlier_rows_and_probes_only_what_is_new(tmp_path, capsys):
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import perception_probe
+
+    common = ["--episodes", "4", "--steps", "1", "--out", str(tmp_path), "--no-progress",
+              "--frames", str(tmp_path / "frames.npz"), "env.image_size=32"]
+    perception_probe.main(["--eval-at", "1", "2", "--variants", "pose", *common])
+    first = (tmp_path / "probe.csv").read_text().splitlines()
+    summary = perception_probe.main(["--eval-at", "1", "2", "--variants", "pose", "cameras", "--resume", *common])
+    rows = (tmp_path / "probe.csv").read_text().splitlines()
+    assert "# pose: already in" in capsys.readouterr().out
+    assert rows[:3] == first[:3]  # the pose rows as they were, their timings included
+    assert [r.split(",")[0] for r in rows[1:]] == ["pose", "pose", "cameras", "cameras"]
+    assert set(summary["final"]) == {"pose", "cameras"} and summary["eval_at"] == [1, 2]
+    with pytest.raises(ValueError, match=r"its \['eval_at'\] differ"):
+        perception_probe.main(["--eval-at", "1", "3", "--variants", "cameras+pose", "--resume", *common])
+    with pytest.raises(ValueError, match=r"its \['seed'\] differ"):
+        perception_probe.main(["--eval-at", "1", "2", "--variants", "pose", "--resume", "--seed", "1",
+                               "--frames", "none", *common[:-3], "env.image_size=32"])
