@@ -135,12 +135,14 @@ results-perception-probe: setup
 # The same frames, a head on the frozen camera encoders of trained ch4 runs (their checkpoints under outputs/, from
 # make results-ch4-drq / results-ch4-mvdeepmdp) and on an untrained copy; spread.csv: the untrained camera
 # pathway's spread over the frames per spatial-softmax temperature. A few minutes once the frames are cached.
+# --resume keeps probe.csv's rows: `make results-perception-probe-frozen PROBE_RUNS=<run dir>` adds one run while
+# the others' checkpoints are gone (delete probe.csv to redo every row).
 PROBE_RUNS ?= outputs/experiments/drq_cpu_realistic/seed0 outputs/experiments/mvdeepmdp_cpu_realistic/seed0 \
 	outputs/experiments/sac_cpu_realistic_ch4/seed0 outputs/experiments/deepmdp_cpu_realistic_l2mm_3updates/seed0 \
 	outputs/experiments/mvdeepmdp_cpu_realistic_l2mm_3updates/seed0 outputs/experiments/sac_cpu_realistic_30k/seed1
 results-perception-probe-frozen: setup
 	$(PY) scripts/perception_probe.py --variants --frozen $(PROBE_RUNS) --spread-temperatures 1 0.3 0.1 0.03 \
-		--eval-at 100 250 500 1000 1500 --threads 1 --out results/perception_probe_frozen --no-progress
+		--eval-at 100 250 500 1000 1500 --threads 1 --out results/perception_probe_frozen --resume --no-progress
 # The same frames through trained MVDeepMDP runs' Gaussian encoders: per modality, the spread of the posterior mean
 # over the frames against the posterior std that a sample of z_joint adds (posterior_snr.csv). Checkpoints under outputs/.
 SNR_RUNS ?= outputs/experiments/mvdeepmdp_cpu_realistic/seed0 outputs/experiments/mvdeepmdp_cpu_realistic_l2mm_3updates/seed0 \
