@@ -195,14 +195,18 @@ results-ch3-figures: setup
 			--run outputs/experiments/$$exp/$(FIG_RUN) --episodes 100 --test-case 7 --z-init-mm $(FIG_Z_INIT_MM) \
 			--no-progress || exit 1; done
 # rliable aggregate over seeds x test cases (IQM / mean with 95 % stratified-bootstrap CIs, P(sac_cpu > method)).
+# Issue 8's camera agent in `realistic` is the 30k-env-step experiment (sac_cpu_realistic, 20k, is kept as the
+# shorter budget); CH3_SAC_CPU_REALISTIC=sac_cpu_realistic reports the 20k runs instead.
+CH3_SAC_CPU_REALISTIC ?= sac_cpu_realistic_30k
 results-ch3-aggregate: setup
-	$(PY) scripts/aggregate_results.py --experiments baselines_realistic sac_state_realistic sac_cpu_realistic \
+	$(PY) scripts/aggregate_results.py --experiments baselines_realistic sac_state_realistic $(CH3_SAC_CPU_REALISTIC) \
 		--reference sac_cpu --out results/aggregate_ch3_realistic
 	$(PY) scripts/aggregate_results.py --experiments baselines_thesis sac_state_thesis sac_cpu_thesis \
 		--reference sac_cpu --out results/aggregate_ch3_thesis
 # The chapter-3 report (tables, acceptance checks, Fig. 3.10 / 3.13 plots) from whatever results/ holds.
 results-chapter3: setup
-	$(PY) scripts/ch3_report.py --results results --out results/chapter3
+	$(PY) scripts/ch3_report.py --results results --out results/chapter3 \
+		--experiment sac_cpu_realistic=$(CH3_SAC_CPU_REALISTIC)
 # --- Chapter 4 (issue 10): each method trained on part1/pcb1 in `realistic`, then evaluated, in the same job,
 # on the 7 test cases and zero-shot on Tables 4.1-4.3 (robustness, transferability, cross-domain; TC1,
 # CH4_SCENARIO_TRIALS trials per part/board: 20, not the thesis' 100, so one run's scenarios take ~20 min), then
