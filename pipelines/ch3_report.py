@@ -44,8 +44,8 @@ from peginsert.pipelines.evaluation import display_name
 from peginsert.pipelines.readme_tables import METHOD_LABELS, experiment_rows, format_cell, results_table
 from peginsert.pipelines.report import SUCCESS_KEY, first_reaching
 
-__all__ = ["AGENTS", "CHECKS", "ROLES", "check_replacements", "experiment_names", "LARGE_DISTURBANCE_CASES", "PRESETS", "THRESHOLD", "Check", "PresetData",
-           "evaluate_checks", "load_history", "load_preset", "plot_learning_curves", "plot_test_cases",
+__all__ = ["AGENTS", "CHECKS", "LARGE_DISTURBANCE_CASES", "PRESETS", "ROLES", "THRESHOLD", "Check", "PresetData",
+           "check_replacements", "evaluate_checks", "experiment_names", "load_history", "load_preset", "plot_learning_curves", "plot_test_cases",
            "vision_vs_state", "write_report"]
 
 PRESETS = ("thesis", "realistic")
@@ -130,10 +130,10 @@ class PresetData:
     cells: dict[tuple[str, str, int], dict[str, dict[str, dict]]]
     baselines: list[str]  # scripted methods in their first-seen order
     agents: list[str]  # agents with evaluation rows
-    names: dict[str, str] = dataclasses.field(default_factory=dict)  # role -> experiment read (experiment_names)
+    names: dict[str, str]  # role -> the experiment read for it (experiment_names)
 
     def folder(self, role: str) -> str:
-        return f"results/{self.names.get(role, f'{role}_{self.preset}')}/"
+        return f"results/{self.names[role]}/"
 
     @property
     def groups(self) -> list[tuple[str, str]]:
@@ -204,9 +204,10 @@ def load_preset(results: str | Path, preset: str, notes: list[str] | None = None
     `experiment_names`); missing ones are noted and skipped."""
     results = Path(results)
     notes = [] if notes is None else notes
+    names = experiment_names(preset, replace)
     experiments: dict[str, dict | None] = {}
     rows: list[tuple[str, dict]] = []
-    for role, name in experiment_names(preset, replace).items():
+    for role, name in names.items():
         exp = _load_experiment(results, name)
         experiments[role] = exp
         if exp is None:
@@ -225,7 +226,7 @@ def load_preset(results: str | Path, preset: str, notes: list[str] | None = None
         target = agents if row["method"] in AGENTS else baselines
         if row["method"] not in target:
             target.append(row["method"])
-    return PresetData(preset, experiments, rows, cells, baselines, agents, experiment_names(preset, replace))
+    return PresetData(preset, experiments, rows, cells, baselines, agents, names)
 
 
 # --- acceptance checks (issue 8) ---------------------------------------------------------------------------
@@ -644,11 +645,10 @@ def write_report(results: str | Path = "results", out: str | Path = "results/cha
     for preset in presets:
         start = len(notes)
         data = load_preset(results, preset, notes, replace)
-        names = experiment_names(preset, replace)
         md += [f"## Uncertainty preset `{preset}`", ""]
         found = []
         for role, exp in data.experiments.items():
-            name = names[role]
+            name = data.names[role]
             if exp is None:
                 found.append(f"`{name}` (missing: skipped)")
             else:
@@ -679,7 +679,7 @@ def write_report(results: str | Path = "results", out: str | Path = "results/cha
             md += ["", f"![learning curves]({figures['learning_curves']})"]
         md.append("")
         summary["presets"][preset] = {
-            "experiments": {names[role]: (None if exp is None else
+            "experiments": {data.names[role]: (None if exp is None else
                                                  {"runs": sorted(set(exp["runs"]) | {r for r, _ in exp["rows"]},
                                                                  key=_natural_key),
                                                   "run_summaries": {r: v["summary"] for r, v in exp["runs"].items()}})

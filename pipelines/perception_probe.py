@@ -415,11 +415,14 @@ def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: i
     jobs = [(v.name, lambda v=v: train_probe(data, v, eval_at=eval_at, image_channels=image_channels, seed=seed))
             for v in variants]
     if frozen:
-        trained = {f"frozen: {name}": camera_encoders_of(run) for name, run in frozen.items()}
-        # the untrained reference: the first run's architecture, freshly initialised
-        encoders = {"frozen: untrained": reinitialized(next(iter(trained.values())), seed), **trained}
-        jobs += [(name, lambda name=name, enc=enc: train_frozen_probe(data, enc, name, eval_at=eval_at, seed=seed))
-                 for name, enc in encoders.items()]
+        # encoders load when their job runs, so a kept run's checkpoint is not read; the untrained reference is
+        # the first run's architecture, freshly initialised
+        first = next(iter(frozen.values()))
+        encoders = {"frozen: untrained": lambda: reinitialized(camera_encoders_of(first), seed),
+                    **{f"frozen: {name}": lambda run=run: camera_encoders_of(run) for name, run in frozen.items()}}
+        jobs += [(name, lambda name=name, load=load: train_frozen_probe(data, load(), name, eval_at=eval_at,
+                                                                        seed=seed))
+                 for name, load in encoders.items()]
     if not jobs and not snr:
         raise ValueError("nothing to probe: give at least one variant, frozen run or snr run")
     for name in sorted(done & {name for name, _ in jobs}):
