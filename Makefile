@@ -88,6 +88,13 @@ SAC_LONG_STEPS ?= 30000
 results-sac-cpu-realistic-30k: setup
 	$(EXPERIMENT) sac_cpu_realistic_30k --seeds $(SAC_LONG_SEEDS) --jobs $(CPU_SEED_JOBS) -- pipeline=sac_cpu \
 		uncertainty=realistic train.total_env_steps=$(SAC_LONG_STEPS) train.save_buffer=true
+# Issue 8's state-only agent at the cameras' 30k budget, so the vision-vs-state comparison uses equal env steps.
+SAC_STATE_LONG_SEEDS ?= 0 1 2
+SAC_STATE_SEED_JOBS ?= 3
+.PHONY: results-sac-state-realistic-30k
+results-sac-state-realistic-30k: setup
+	$(EXPERIMENT) sac_state_realistic_30k --seeds $(SAC_STATE_LONG_SEEDS) --jobs $(SAC_STATE_SEED_JOBS) -- \
+		pipeline=sac_state uncertainty=realistic train.total_env_steps=$(SAC_LONG_STEPS) train.save_buffer=true
 # Issue 9: MVDeepMDP retrained with the thesis-faithful ELBO (no stop-gradient, Algorithm 7 order), and MoE
 # after its train/eval input fix; thesis cell, part1/pcb1, one seed each.
 results-mvdeepmdp-gpoe-thesis: setup
