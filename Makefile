@@ -66,8 +66,14 @@ BASELINE_METHODS := straight_down random_search spiral_search pose_servo
 
 results-baselines-thesis: setup
 	$(EXPERIMENT) baselines_thesis --methods $(BASELINE_METHODS) -- uncertainty=thesis eval.trials=100
+# In `realistic` the searches sit at 0-5 % on TC2/3/6/7, where 100 trials cannot order two cells (issue 8's
+# TC3 <= TC2 check read 4 vs 3 %, one trial): they get 300 (trials 0-99 are the 100-trial run's, see
+# pipelines/evaluation.trial_seed). The two calls add up to one experiment (run_experiment merges every run).
+SEARCH_TRIALS_REALISTIC ?= 300
 results-baselines-realistic: setup
-	$(EXPERIMENT) baselines_realistic --methods $(BASELINE_METHODS) -- uncertainty=realistic eval.trials=100
+	$(EXPERIMENT) baselines_realistic --methods straight_down pose_servo -- uncertainty=realistic eval.trials=100
+	$(EXPERIMENT) baselines_realistic --methods random_search spiral_search -- uncertainty=realistic \
+		eval.trials=$(SEARCH_TRIALS_REALISTIC)
 results-sac-state-thesis: setup
 	$(EXPERIMENT) sac_state_thesis --seeds 0 1 2 --jobs 1 -- pipeline=sac_state uncertainty=thesis
 # Issue 11 acceptance: sac_state with Ape-X collection over 2 remote Ray actors (a Ray instance on this machine)

@@ -162,6 +162,20 @@ def collect(run_dir: Path, dest: Path) -> None:
             writer.writerows(rows)
 
 
+def committed_labels(results: Path, labels: list[str]) -> list[str]:
+    """Every run of the experiment under `results/<name>/` with an eval.csv: those of the earlier merged file
+    in its order, then this call's, then any other, so that calls on different runs (e.g. the baselines
+    evaluated with different trial counts) add up to one experiment instead of replacing each other."""
+    merged = results / "eval.csv"
+    earlier = []
+    if merged.exists():
+        with merged.open(newline="") as f:
+            earlier = list(dict.fromkeys(row["run"] for row in csv.DictReader(f) if row.get("run")))
+    others = sorted(p.name for p in results.iterdir() if (p / "eval.csv").is_file()) if results.is_dir() else []
+    present = set(others)
+    return [label for label in dict.fromkeys([*earlier, *labels, *others]) if label in present]
+
+
 def merge_eval(results: Path, labels: list[str]) -> Path:
     """`results/<name>/eval.csv`: every run's rows with a leading `run` column."""
     merged, header = [], None
@@ -279,7 +293,8 @@ def main() -> None:
             print(f"[{args.name}] {label} done after {minutes:.1f} min -> {results / label}", flush=True)
     if failed:
         sys.exit(f"[{args.name}] runs failed: {failed}; rerun the same command to resume them")
-    print(f"[{args.name}] wrote {merge_eval(results, [label for label, _, _ in runs])}")
+    labels = committed_labels(results, [label for label, _, _ in runs])
+    print(f"[{args.name}] wrote {merge_eval(results, labels)} ({len(labels)} runs: {' '.join(labels)})")
 
 
 if __name__ == "__main__":

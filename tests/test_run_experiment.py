@@ -87,6 +87,26 @@ def test_committed_runs_are_skipped_on_a_fresh_machine(run_experiment, tmp_path,
     assert merged == ["run,test_case,success_rate", "seed0,1,1.0", "seed1,1,0.5"]
 
 
+def test_a_call_on_other_runs_adds_to_the_merged_rows(run_experiment, tmp_path, monkeypatch, capsys):
+    # e.g. the baselines in two calls with different trial counts: the second call keeps the first's rows
+    results = tmp_path / "results" / "exp"
+    _commit(results, "seed0", "1.0")
+    monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0"])
+    run_experiment.main()
+    (results / "stale_folder_without_rows").mkdir()
+    monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "2"])
+    run_experiment.main()
+    assert "(2 runs: seed0 seed2)" in capsys.readouterr().out
+    merged = (results / "eval.csv").read_text().splitlines()
+    assert merged == ["run,test_case,success_rate", "seed0,1,1.0", "seed2,1,0.5"]
+    # the earlier file's order is kept when a later call names a run that sorts first
+    _commit(results, "a_method", "0.0")
+    monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "1"])
+    run_experiment.main()
+    runs = [line.split(",")[0] for line in (results / "eval.csv").read_text().splitlines()[1:]]
+    assert runs == ["seed0", "seed2", "seed1", "a_method"]
+
+
 def test_finished_outputs_are_collected_not_rerun(run_experiment, tmp_path, monkeypatch, capsys):
     run_dir = tmp_path / "outputs" / "experiments" / "exp" / "seed0"
     run_dir.mkdir(parents=True)
