@@ -72,7 +72,7 @@ results-baselines-thesis: setup
 SEARCH_TRIALS_REALISTIC ?= 300
 results-baselines-realistic: setup
 	$(EXPERIMENT) baselines_realistic --methods straight_down pose_servo -- uncertainty=realistic eval.trials=100
-	$(EXPERIMENT) baselines_realistic --methods random_search spiral_search -- uncertainty=realistic \
+	$(EXPERIMENT) baselines_realistic --methods random_search spiral_search --jobs 2 -- uncertainty=realistic \
 		eval.trials=$(SEARCH_TRIALS_REALISTIC)
 results-sac-state-thesis: setup
 	$(EXPERIMENT) sac_state_thesis --seeds 0 1 2 --jobs 1 -- pipeline=sac_state uncertainty=thesis
@@ -211,15 +211,17 @@ results-ch3-figures: setup
 # Issue 8's camera agent in `realistic` is the 30k-env-step experiment (sac_cpu_realistic, 20k, is kept as the
 # shorter budget); CH3_SAC_CPU_REALISTIC=sac_cpu_realistic reports the 20k runs instead.
 CH3_SAC_CPU_REALISTIC ?= sac_cpu_realistic_30k
+# The state-only agent at the same 30k budget (sac_state_realistic, 12k, is kept as the shorter one).
+CH3_SAC_STATE_REALISTIC ?= sac_state_realistic_30k
 results-ch3-aggregate: setup
-	$(PY) scripts/aggregate_results.py --experiments baselines_realistic sac_state_realistic $(CH3_SAC_CPU_REALISTIC) \
+	$(PY) scripts/aggregate_results.py --experiments baselines_realistic $(CH3_SAC_STATE_REALISTIC) $(CH3_SAC_CPU_REALISTIC) \
 		--reference sac_cpu --out results/aggregate_ch3_realistic
 	$(PY) scripts/aggregate_results.py --experiments baselines_thesis sac_state_thesis sac_cpu_thesis \
 		--reference sac_cpu --out results/aggregate_ch3_thesis
 # The chapter-3 report (tables, acceptance checks, Fig. 3.10 / 3.13 plots) from whatever results/ holds.
 results-chapter3: setup
 	$(PY) scripts/ch3_report.py --results results --out results/chapter3 \
-		--experiment sac_cpu_realistic=$(CH3_SAC_CPU_REALISTIC)
+		--experiment sac_cpu_realistic=$(CH3_SAC_CPU_REALISTIC) --experiment sac_state_realistic=$(CH3_SAC_STATE_REALISTIC)
 # --- Chapter 4 (issue 10): each method trained on part1/pcb1 in `realistic`, then evaluated, in the same job,
 # on the 7 test cases and zero-shot on Tables 4.1-4.3 (robustness, transferability, cross-domain; TC1,
 # CH4_SCENARIO_TRIALS trials per part/board: 20, not the thesis' 100, so one run's scenarios take ~20 min), then
