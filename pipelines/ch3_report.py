@@ -46,7 +46,7 @@ from peginsert.pipelines.report import SUCCESS_KEY, first_reaching
 
 __all__ = ["AGENTS", "CHECKS", "LARGE_DISTURBANCE_CASES", "PRESETS", "ROLES", "THRESHOLD", "Check", "PresetData",
            "check_replacements", "evaluate_checks", "experiment_names", "load_history", "load_preset", "plot_learning_curves", "plot_test_cases",
-           "vision_vs_state", "write_report"]
+           "vision_vs_state", "wilson_interval", "write_report"]
 
 PRESETS = ("thesis", "realistic")
 AGENTS = ("sac_state", "sac_cpu")  # state only, cameras (+ state)
@@ -68,6 +68,19 @@ def _pct(value: float) -> str:
     """A percentage with at most one decimal: 100 -> '100', 92.333 -> '92.3'."""
     text = f"{value:.1f}"
     return text[:-2] if text.endswith(".0") else text
+
+
+def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial rate, in %: (c - h, c + h) with
+    c = (k + z^2/2) / (n + z^2), h = z sqrt(k (n - k) / n + z^2/4) / (n + z^2). Written here because the one
+    number it is used for (a search's rate near 0 %) needs no statistics package, and the normal interval
+    would go below 0 there."""
+    if trials <= 0:
+        raise ValueError(f"trials must be > 0, got {trials}")
+    k, n, z2 = float(successes), float(trials), z * z
+    centre = (k + z2 / 2) / (n + z2)
+    half = z * math.sqrt(k * (n - k) / n + z2 / 4) / (n + z2)
+    return 100.0 * max(0.0, centre - half), 100.0 * min(1.0, centre + half)
 
 
 def _finite(values) -> list[float]:
@@ -169,6 +182,13 @@ class PresetData:
         if not rows:
             return None
         return round(100.0 * sum(float(r["success_rate"]) for r in rows.values()) / len(rows), _EPS_DIGITS)
+
+    def counts(self, method: str, key) -> tuple[int, int] | None:
+        """(successes, trials) summed over the method's runs, None without rows."""
+        rows = self.runs(method, key)
+        if not rows:
+            return None
+        return sum(int(r["successes"]) for r in rows.values()), sum(int(r["trials"]) for r in rows.values())
 
     def mean_time(self, method: str, key) -> float | None:
         """Mean time to success in s (mean over the runs with a success); NaN when no run succeeded,
@@ -289,6 +309,13 @@ def _rate_bound(id_: str, methods: Sequence[str], cases: Sequence[int] | None, b
     return check
 
 
+def _count_text(data: PresetData, method: str, key) -> str:
+    """' (k/n, 95 % CI lo-hi)' of a cell, so a reader sees how many trials a comparison of two rates rests on."""
+    k, n = data.counts(method, key)
+    lo, hi = wilson_interval(k, n)
+    return f" ({k}/{n}, 95 % CI {lo:.1f}–{hi:.1f})"
+
+
 def _not_above(id_: str, methods: Sequence[str], pairs: Sequence[tuple[int, int]]) -> Callable[[PresetData], Check]:
     """For every method and (a, b) in pairs: success rate on TC a <= on TC b."""
 
@@ -308,7 +335,8 @@ def _not_above(id_: str, methods: Sequence[str], pairs: Sequence[tuple[int, int]
                     if ra is None or rb is None:
                         continue
                     values.setdefault(method, {}).update({la: ra, lb: rb})
-                    text = f"{la} {_pct(ra)} {'<=' if ra <= rb else '>'} {lb} {_pct(rb)}"
+                    ca, cb = _count_text(data, method, ka), _count_text(data, method, kb)
+                    text = f"{la} {_pct(ra)}{ca} {'<=' if ra <= rb else '>'} {lb} {_pct(rb)}{cb}"
                     parts.append(text)
                     if ra > rb:
                         failures.append(f"{method} {text}")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from peginsert.pipelines.ch3_report import evaluate_checks, load_preset, vision_vs_state
+from peginsert.pipelines.ch3_report import evaluate_checks, load_preset, vision_vs_state, wilson_interval
 from peginsert.pipelines.evaluation import write_csv
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -131,7 +131,9 @@ def test_report(results, tmp_path, capsys):
         "- pose_servo and straight_down <= 40 % on TC1: pose_servo TC1 45; straight_down TC1 30; "
         "fails: pose_servo TC1 45 > 40 → **FAIL**")
     assert _line(realistic, "- random_search and spiral_search").endswith(
-        "spiral_search TC3 6 <= TC2 12, TC7 6 > TC6 5; fails: spiral_search TC7 6 > TC6 5 → **FAIL**")
+        "spiral_search TC3 6 (6/100, 95 % CI 2.8–12.5) <= TC2 12 (12/100, 95 % CI 7.0–19.8), "
+        "TC7 6 (6/100, 95 % CI 2.8–12.5) > TC6 5 (5/100, 95 % CI 2.2–11.2); "
+        "fails: spiral_search TC7 6 (6/100, 95 % CI 2.8–12.5) > TC6 5 (5/100, 95 % CI 2.2–11.2) → **FAIL**")
     beats = _line(realistic, "- sac_cpu (mean over 3 seeds) > every baseline")
     assert "TC1 92.3 vs 62 (spiral_search)" in beats
     assert beats.endswith("; fails: TC7 6 <= spiral_search 6 → **FAIL**")  # strictly greater
@@ -236,3 +238,12 @@ def test_an_experiment_can_replace_a_default_one(results, tmp_path, capsys):
     assert "cannot replace experiment(s) ['sac_cpu_hard']" in err and "sac_cpu_realistic" in err
     with pytest.raises(SystemExit):
         main(["--results", str(results), "--out", str(out), "--experiment", "sac_cpu_realistic"])
+
+
+def test_wilson_interval_matches_the_textbook_values():
+    # Wilson (1927) score interval, z = 1.96: 5/10 -> 23.66-76.34 %, 0/10 -> 0-27.75 %, 10/10 -> 72.25-100 %
+    assert wilson_interval(5, 10) == pytest.approx((23.66, 76.34), abs=0.01)
+    assert wilson_interval(0, 10) == pytest.approx((0.0, 27.75), abs=0.01)
+    assert wilson_interval(10, 10) == pytest.approx((72.25, 100.0), abs=0.01)
+    with pytest.raises(ValueError, match="trials must be > 0, got 0"):
+        wilson_interval(0, 0)
