@@ -25,7 +25,7 @@ policy:
   position_gain: 1.0
   track_waypoints: true
 eval:
-  trials: 100
+  trials: 300
   test_cases:
   - 1
   - 2
