@@ -153,18 +153,23 @@ def results_table(rows: Sequence[tuple[str, Mapping[str, Any]]], source: str | N
     """The markdown of one results block (see the module doc) from `experiment_rows` output."""
     groups: dict[tuple[str, str], dict] = {}
     for rep, row in rows:
-        g = groups.setdefault((row["part"], row["board"]), {"methods": {}, "cases": set(), "trials": set()})
+        g = groups.setdefault((row["part"], row["board"]), {"methods": {}, "cases": set(), "trials": {}})
         cells = g["methods"].setdefault(row["method"], {"reps": [], "cells": {}})
         if rep not in cells["reps"]:
             cells["reps"].append(rep)
         cells["cells"].setdefault(int(row["test_case"]), {})[rep] = row
         g["cases"].add(int(row["test_case"]))
-        g["trials"].add(int(row["trials"]))
+        g["trials"].setdefault(int(row["trials"]), []).append(row["method"])
     out = []
     for (part, board), g in groups.items():
         cases = sorted(g["cases"])
-        trials = ", ".join(map(str, sorted(g["trials"])))
-        head = f"**{part} / {board}**, {trials} trials per test case"
+        if len(g["trials"]) == 1:
+            trials = f"{next(iter(g['trials']))} trials per test case"
+        else:  # e.g. the searches evaluated with more trials than the other baselines: say which has which
+            trials = "trials per test case: " + ", ".join(
+                f"{n} ({', '.join(METHOD_LABELS.get(m, display_name(m)) for m in dict.fromkeys(methods))})"
+                for n, methods in sorted(g["trials"].items()))
+        head = f"**{part} / {board}**, {trials}"
         if source:
             head += f" (`{source}`)"
         out += [head + ":", ""]

@@ -152,6 +152,18 @@ def test_check_detects_a_tampered_table_and_update_fixes_it(results, tmp_path):
     assert ok.returncode == 0, ok.stdout + ok.stderr
 
 
+def test_methods_evaluated_with_different_trial_counts_are_named_in_the_header(tmp_path):
+    root = tmp_path / "results"
+    write_csv([_row("straight_down", 1, 4, 2.0), _row("pose_servo", 1, 3, 0.9),
+               _row("spiral_search", 1, 132, 3.9, trials=300), _row("random_search", 1, 67, 3.0, trials=300)],
+              root / "baselines_realistic" / "eval.csv")
+    text = "<!-- results:baselines_realistic -->\n<!-- /results:baselines_realistic -->\n"
+    out = render(text, root)
+    assert ("**part1 / pcb1**, trials per test case: 100 (Straight down, Pose servo), "
+            "300 (Spiral search, Random search) (`results/baselines_realistic/`):") in out
+    assert "| Spiral search | 1 | 44 |" in out  # 132 of 300
+
+
 def test_a_block_without_results_is_an_error(results, tmp_path):
     readme = tmp_path / "README.md"
     readme.write_text("<!-- results:sac_state_realistic -->\n<!-- /results:sac_state_realistic -->\n")
