@@ -308,10 +308,12 @@ results-ch4-sac-protocol-stopgrad-probe: setup
 		env.l_xy_mm=2.0 env.l_psi_deg=3.0 train.updates_per_batch=3
 # The same protocol for DrQ (2 mm / 3 deg, 3 updates per rollout, not its preset's 5 mm / 15 deg and 2): whether
 # the chapter-4 shortfall of an augmentation method is its protocol, with sac_cpu's recipe otherwise unchanged.
+# The buffer goes into the checkpoints (~1 GB at 20k frames): at ~2x the cost of a sac_cpu update the run spans sessions.
 .PHONY: results-ch4-drq-sac-protocol-probe
 results-ch4-drq-sac-protocol-probe: setup
 	$(EXPERIMENT) drq_cpu_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=drq_cpu \
-		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 train.updates_per_batch=3
+		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 train.updates_per_batch=3 \
+		train.save_buffer=true
 # And for DeepMDP: a deterministic latent (projection of the concatenated embeddings, as sac_cpu's encoder plus one
 # layer) with latent transition and reward models; beside the MVDeepMDP probes it separates the stochastic fused
 # latent from the auxiliary latent-model objective as the cause of MVDeepMDP's shortfall.
