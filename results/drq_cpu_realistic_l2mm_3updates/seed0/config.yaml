@@ -109,7 +109,7 @@ train:
   updates_per_batch: 3
   log_every_env_steps: 500
   checkpoint_every_env_steps: 5000
-  save_buffer: false
+  save_buffer: true
   success_window: 50
 fusion:
   name: gpoe
