@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.stats import binomtest
 
 from peginsert.pipelines.eval_report import save_figure, style_test_case_axes
 from peginsert.pipelines.evaluation import display_name
@@ -70,17 +71,13 @@ def _pct(value: float) -> str:
     return text[:-2] if text.endswith(".0") else text
 
 
-def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
-    """95 % Wilson score interval of a binomial rate, in %: (c - h, c + h) with
-    c = (k + z^2/2) / (n + z^2), h = z sqrt(k (n - k) / n + z^2/4) / (n + z^2). Written here because the one
-    number it is used for (a search's rate near 0 %) needs no statistics package, and the normal interval
-    would go below 0 there."""
+def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a binomial rate, in % (scipy's `binomtest(...).proportion_ci(method="wilson")`;
+    unlike the normal interval it stays inside [0, 100] for a search's rate near 0 %)."""
     if trials <= 0:
         raise ValueError(f"trials must be > 0, got {trials}")
-    k, n, z2 = float(successes), float(trials), z * z
-    centre = (k + z2 / 2) / (n + z2)
-    half = z * math.sqrt(k * (n - k) / n + z2 / 4) / (n + z2)
-    return 100.0 * max(0.0, centre - half), 100.0 * min(1.0, centre + half)
+    ci = binomtest(int(successes), int(trials)).proportion_ci(confidence_level=confidence, method="wilson")
+    return 100.0 * ci.low, 100.0 * ci.high
 
 
 def _finite(values) -> list[float]:

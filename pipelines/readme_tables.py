@@ -159,7 +159,7 @@ def results_table(rows: Sequence[tuple[str, Mapping[str, Any]]], source: str | N
             cells["reps"].append(rep)
         cells["cells"].setdefault(int(row["test_case"]), {})[rep] = row
         g["cases"].add(int(row["test_case"]))
-        g["trials"].setdefault(int(row["trials"]), []).append(row["method"])
+        g["trials"].setdefault(int(row["trials"]), {})[row["method"]] = None  # methods in first-seen order
     out = []
     for (part, board), g in groups.items():
         cases = sorted(g["cases"])
@@ -167,7 +167,7 @@ def results_table(rows: Sequence[tuple[str, Mapping[str, Any]]], source: str | N
             trials = f"{next(iter(g['trials']))} trials per test case"
         else:  # e.g. the searches evaluated with more trials than the other baselines: say which has which
             trials = "trials per test case: " + ", ".join(
-                f"{n} ({', '.join(METHOD_LABELS.get(m, display_name(m)) for m in dict.fromkeys(methods))})"
+                f"{n} ({', '.join(METHOD_LABELS.get(m, display_name(m)) for m in methods)})"
                 for n, methods in sorted(g["trials"].items()))
         head = f"**{part} / {board}**, {trials}"
         if source:
