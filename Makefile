@@ -60,7 +60,7 @@ BASELINE_METHODS := straight_down random_search spiral_search pose_servo
 	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-perception-probe results-perception-probe-frozen results-posterior-snr results-occlusion \
 	results-ch3-figures readme results-action-sensitivity \
 	results-mvdeepmdp-gpoe-thesis results-mvdeepmdp-moe-thesis results-mvdeepmdp-gpoe-stopgrad-thesis \
-	results-mvdeepmdp-gpoe-klbalance-thesis results-mvdeepmdp-moe-klbalance-thesis \
+	results-mvdeepmdp-gpoe-klbalance-thesis results-mvdeepmdp-gpoe-beta-perdim-thesis results-mvdeepmdp-moe-klbalance-thesis \
 	results-mvdeepmdp-gpoe-klbalance-fixedweights-thesis results-kl-balance-probe results-ch3-aggregate \
 	results-mvdeepmdp-diagnostics
 
@@ -125,6 +125,13 @@ results-mvdeepmdp-moe-klbalance-thesis: setup
 results-mvdeepmdp-gpoe-klbalance-fixedweights-thesis: setup
 	$(EXPERIMENT) mvdeepmdp_gpoe_klbalance_fixedweights_thesis --seeds 0 --jobs 1 -- pipeline=mvdeepmdp_cpu \
 		fusion=gpoe uncertainty=thesis loss.kl_balance=$(KL_BALANCE) loss.detach_next_fusion_weights=true
+# The ELBO as written (both arguments of every KL, no balancing, gPoE weights trained by the KL) with beta = 1/128:
+# the KL averaged over the 128 latent dimensions instead of summed, which is what `kl_divergence(Normal, Normal)
+# .mean()` gives, a common reading of "beta 1". Tests whether the as-written collapse is a matter of the KL's scale.
+KL_PER_DIM_BETA ?= 0.0078125
+results-mvdeepmdp-gpoe-beta-perdim-thesis: setup
+	$(EXPERIMENT) mvdeepmdp_gpoe_beta_perdim_thesis --seeds 0 --jobs 1 -- pipeline=mvdeepmdp_cpu fusion=gpoe \
+		uncertainty=thesis loss.beta=$(KL_PER_DIM_BETA)
 # Training diagnostics (rolling success, KLs, encoder stds, gPoE weights) of every MVDeepMDP result.
 results-mvdeepmdp-diagnostics: setup
 	for h in results/mvdeepmdp_*/seed*/history.csv; do weights=""; \
