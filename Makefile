@@ -335,6 +335,13 @@ results-ch4-deepmdp-no-transition-probe: setup
 	$(EXPERIMENT) deepmdp_notransition_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- \
 		pipeline=deepmdp_cpu uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 \
 		train.updates_per_batch=3 loss.transition_coef=0.0 train.save_buffer=true
+# DeepMDP learns under that protocol once its transition term is gone: is MVDeepMDP's KL to the transition prior
+# the same block? Probe (6) with the KL 128x lighter (beta 1/128, its per-dimension mean), nothing else changed.
+.PHONY: results-ch4-sac-protocol-beta-probe
+results-ch4-sac-protocol-beta-probe: setup
+	$(EXPERIMENT) mvdeepmdp_beta_perdim_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- \
+		$(MVDEEPMDP_CH4) fusion=gpoe loss.beta=$(KL_PER_DIM_BETA) uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) \
+		env.l_xy_mm=2.0 env.l_psi_deg=3.0 train.updates_per_batch=3 train.save_buffer=true
 # Figs. 4.5 / 4.7 / 4.8: MVDeepMDP variants (the gPoE / none / independent member is results-ch4-mvdeepmdp),
 # each evaluated zero-shot on Table 4.2 (transferability); 3 seeds for the fusions, CH4_VARIANT_SEEDS (2) else.
 CH4_VARIANT_SEEDS ?= 0 1
