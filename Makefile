@@ -335,6 +335,13 @@ results-ch4-deepmdp-no-transition-probe: setup
 	$(EXPERIMENT) deepmdp_notransition_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- \
 		pipeline=deepmdp_cpu uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 \
 		train.updates_per_batch=3 loss.transition_coef=0.0 train.save_buffer=true
+# DeepMDP with its transition term kept but measured against a fixed target, sg(phi(s')), as the DeepMDP baseline of
+# DBC's code: whether the term blocks learning by shrinking its own target (a collapsing latent) or by what it asks.
+.PHONY: results-ch4-deepmdp-detached-target-probe
+results-ch4-deepmdp-detached-target-probe: setup
+	$(EXPERIMENT) deepmdp_detachnext_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- \
+		pipeline=deepmdp_cpu uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 \
+		train.updates_per_batch=3 loss.detach_next_latent=true train.save_buffer=true
 # DeepMDP learns under that protocol once its transition term is gone: is MVDeepMDP's KL to the transition prior
 # the same block? Probe (6) with the KL 128x lighter (beta 1/128, its per-dimension mean), nothing else changed.
 .PHONY: results-ch4-sac-protocol-beta-probe

@@ -15,7 +15,10 @@ Latent models, both ``num_layers x (Linear -> LayerNorm -> SiLU)`` + Linear (the
 
 ``loss_reward = reward_coef * L_Rbar``, ``loss_transition = transition_coef * L_Pbar``; the gradient reaches
 ``phi`` through both ``phi(s)`` and ``phi(s')`` (the objective declares ``needs_next_grad``), as in the
-paper, where ``phi`` is learned by both losses. SAC (critic gradient into ``phi``, SAC-AE actor on a detached
+paper, where ``phi`` is learned by both losses. ``detach_next_latent=True`` makes ``phi(s')`` a fixed target,
+``|| sg(phi(s')) - Pbar(phi(s), a) ||``, as the DeepMDP baseline of DBC's code does (``next_h.detach()``,
+facebookresearch/deep_bisim4control ``agent/deepmdp_agent.py``): the transition term can then no longer
+shrink the target it is measured against. SAC (critic gradient into ``phi``, SAC-AE actor on a detached
 ``z``) is the core's; the objective's optimizer (AdamW 3e-4, wd 0.01: the representation optimizer of Table
 A.2, as MVDeepMDP's) owns ``phi`` and the two models.
 """
@@ -124,6 +127,7 @@ def make_deepmdp_updater(
     hidden: Sequence[int] = (512, 512),
     reward_coef: float = 1.0,
     transition_coef: float = 1.0,
+    detach_next_latent: bool = False,
     representation_lr: float = 3e-4,
     weight_decay: float = 0.01,
     **sac_kwargs,
@@ -131,6 +135,8 @@ def make_deepmdp_updater(
     """The core with :class:`DeepMDPLoss` as objective ``"deepmdp"``: AdamW(``representation_lr``,
     ``weight_decay``) over the encoder (projection included) and both models, stepped after the critic with the
     critic's gradient on the encoder. ``hidden``: the models' LN+SiLU layers (2 x 512, as MVDeepMDP's).
+    ``detach_next_latent``: ``phi(s')`` enters the transition term as a constant (module docstring); the core
+    then encodes the next observation without a graph.
     ``**sac_kwargs``: forwarded to :func:`~peginsert.components.sac.make_sac_updater`."""
     loss = DeepMDPLoss(latent_dim=latent_size(modules), action_dim=int(modules.action_spec.shape[-1]), hidden=hidden,
                        reward_coef=reward_coef, transition_coef=transition_coef)
@@ -139,5 +145,5 @@ def make_deepmdp_updater(
     loss.to(device)
     optimizer = make_representation_optimizer(nn.ModuleList([modules.encoder, loss]), lr=representation_lr,
                                               weight_decay=weight_decay)
-    objective = RepresentationObjective("deepmdp", loss, optimizer, needs_next_grad=True)
+    objective = RepresentationObjective("deepmdp", loss, optimizer, needs_next_grad=not detach_next_latent)
     return make_sac_updater(modules, objectives=[objective], **sac_kwargs)

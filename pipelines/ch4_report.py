@@ -242,6 +242,7 @@ BUDGET_RUNS: dict[str, str] = {
     "DrQ, SAC's protocol (2 mm / 3 deg, 3 updates)": "drq_cpu_realistic_l2mm_3updates",
     "DeepMDP, SAC's protocol (2 mm / 3 deg, 3 updates)": "deepmdp_cpu_realistic_l2mm_3updates",
     "DeepMDP, SAC's protocol, no transition term": "deepmdp_notransition_realistic_l2mm_3updates",
+    "DeepMDP, SAC's protocol, fixed transition target": "deepmdp_detachnext_realistic_l2mm_3updates",
     "MVDeepMDP, SAC's protocol, beta 1/128": "mvdeepmdp_beta_perdim_realistic_l2mm_3updates",
 }
 #: learner updates at which the budget table reads each run's rolling training success

@@ -79,6 +79,30 @@ def test_deepmdp_gradient_reaches_the_encoder_through_both_latents(env, batch_da
     assert _grad_norm(enc) > 0
 
 
+def test_deepmdp_detached_next_latent_keeps_the_value_and_cuts_only_that_path(env, batch_data):
+    def transition_grad(detach_option, detach_by_hand=False):
+        modules = _modules(env)
+        up = make_deepmdp_updater(modules, hidden=(16,), detach_next_latent=detach_option)
+        assert up.representation.next_grad is (not detach_option)
+        td = up.represent(batch_data.clone())
+        assert td["next", "embedding"].requires_grad is (not detach_option)
+        if detach_by_hand:
+            td.set(("next", "embedding"), td["next", "embedding"].detach())
+        out = up.objectives[0].loss(td)["loss_transition"]
+        out.backward()
+        return out.detach(), [torch.zeros_like(p) if p.grad is None else p.grad for p in modules.encoder.parameters()]
+
+    value, grad = transition_grad(True)
+    full_value, full_grad = transition_grad(False)
+    hand_value, hand_grad = transition_grad(False, detach_by_hand=True)
+    torch.testing.assert_close(value, full_value)  # same value: only the gradient differs
+    torch.testing.assert_close(value, hand_value)
+    for g, h in zip(grad, hand_grad, strict=True):  # the phi(s) path alone, as an explicit detach gives
+        torch.testing.assert_close(g, h)
+    assert any(not torch.allclose(g, f) for g, f in zip(grad, full_grad, strict=True))
+    assert sum(float(g.abs().sum()) for g in grad) > 0
+
+
 def test_deepmdp_owns_the_encoder_and_steps_after_the_critic(env, batch_data):
     modules = _modules(env)
     up = make_deepmdp_updater(modules, hidden=(16,))

@@ -8,5 +8,6 @@ _target_: peginsert.components.deepmdp.make_deepmdp_updater
 hidden: [512, 512]         # transition and reward models (as MVDeepMDP's, Table A.2)
 reward_coef: 1.0
 transition_coef: 1.0
+detach_next_latent: false   # true: sg(phi(s')) in the transition term (DBC's code's DeepMDP baseline)
 representation_lr: 3.0e-4
 weight_decay: 0.01
