@@ -160,11 +160,18 @@ def _aggregate(rows: list[tuple[str, dict]], reps: int, seed: int) -> tuple[dict
     return scores, summary
 
 
-def _test_case_section(runs: Mapping[str, Mapping[str, Mapping[str, list[dict]]]]) -> list[str]:
+TEST_CASE_INTRO = "Success rate [%], mean [min-max] over seeds; last column: the >= 80 % on TC1 check of issue 10."
+PROBE_TEST_CASE_INTRO = ("Runs beside the methods, evaluated after training, same layout: the chapter-3 SAC "
+                         "trainings and the probes of the shortfall, each a method with one setting changed (its "
+                         "Makefile target says which); their curves are in the report's training-budget table.")
+
+
+def _test_case_section(runs: Mapping[str, Mapping[str, Mapping[str, list[dict]]]], *,
+                       heading: str = "## Training part (part1 / pcb1), 7 test cases",
+                       intro: str = TEST_CASE_INTRO, first_column: str = "Method") -> list[str]:
     cases = range(1, 8)
-    lines = ["## Training part (part1 / pcb1), 7 test cases", "",
-             "Success rate [%], mean [min-max] over seeds; last column: the >= 80 % on TC1 check of issue 10.", "",
-             "| Method | seeds | " + " | ".join(f"TC{c}" for c in cases) + " | TC1 >= 80 % |",
+    lines = [heading, "", intro, "",
+             f"| {first_column} | seeds | " + " | ".join(f"TC{c}" for c in cases) + " | TC1 >= 80 % |",
              "|---" * 10 + "|"]
     for method, by_run in runs.items():
         evals = [e["test_cases"] for e in by_run.values() if "test_cases" in e]
@@ -232,6 +239,7 @@ def _adaptation_section(adaptation: Mapping[str, Mapping[str, dict]], out_dir: P
 #: protocol) and the probes of the 20k-step shortfall (`make results-ch4-protocol-probe`, `-update-probe`)
 BUDGET_RUNS: dict[str, str] = {
     "SAC, chapter-3 runs": "sac_cpu_realistic",
+    "SAC, chapter-3 protocol, 30k env steps": "sac_cpu_realistic_30k",
     "MVDeepMDP, trained at 2 mm / 3 deg": "mvdeepmdp_cpu_realistic_l2mm_3deg",
     "MVDeepMDP, 3 updates per rollout": "mvdeepmdp_cpu_realistic_3updates",
     "MVDeepMDP, keypoint temperature 0.1": "mvdeepmdp_cpu_realistic_kp01",
@@ -399,7 +407,7 @@ def _latents_section(separation: Mapping[str, Mapping[str, float]], figure: Path
 
 def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2000, seed: int = 0,
                  experiments: Mapping[str, str] | None = None) -> dict[str, Any]:
-    """Build ``out_dir/report.md`` (+ summary.json, plots) from whatever `results_root` holds; returns the summary."""
+    """Build ``out_dir/report.md`` (+ summary.json, table.md for the README, plots) from whatever `results_root` holds; returns the summary."""
     experiments = dict(EXPERIMENTS if experiments is None else experiments)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -416,7 +424,16 @@ def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2
         status = ("missing: run `make results-ch4-" + m.lower() + "`" if n == 0 else
                   f"{n} of {MIN_SEEDS} seeds" if n < MIN_SEEDS else "complete")
         lines.append(f"| {m} | `results/{e}` | {n} | {status} |")
-    lines += [""] + _test_case_section(present)
+    method_cases = _test_case_section(present)
+    probe_runs = {label: r for label, e in BUDGET_RUNS.items()
+                  if label not in experiments and (r := load_method_runs(results_root, e))}
+    probe_cases = _test_case_section(probe_runs, heading="## Probes of the shortfall: the 7 test cases after training",
+                                     intro=PROBE_TEST_CASE_INTRO, first_column="Probe")
+    lines += [""] + method_cases + probe_cases
+    # the README's chapter-4 block (scripts/readme_tables.py includes a results folder's table.md)
+    (out_dir / "table.md").write_text("\n".join(
+        [line.replace("## ", "**", 1) + "** (`results/chapter4/report.md`)" if line.startswith("## ") else line
+         for line in method_cases + probe_cases]).rstrip("\n") + "\n")
 
     for name in SCENARIOS:
         rows = {m: [row for _, row in _labelled(r, m, (name,))] for m, r in present.items()}

@@ -66,6 +66,9 @@ def report(tmp_path_factory):
     curves = {EXPERIMENTS["DrQ"]: [(5000, 1000, 0.1), (10000, 2000, 0.2), (20000, 3900, 0.3)],
               BUDGET_RUNS["SAC, chapter-3 runs"]: [(500, 0, ""), (4000, 1000, 0.1), (7000, 2000, 0.16),
                                                   (14000, 4100, 0.8), (20000, 6000, 1.0)]}
+    # an evaluated probe (its 7 test cases) and one that only has a curve
+    probe_run = root / BUDGET_RUNS["DeepMDP, SAC's protocol, no transition term"] / "seed0"
+    write_csv([_row("deepmdp_cpu", "part1", "pcb1", 0.95, 0, tc=tc) for tc in range(1, 8)], probe_run / "eval.csv")
     for experiment, rows in curves.items():
         (root / experiment / "seed0").mkdir(parents=True, exist_ok=True)
         (root / experiment / "seed0" / "history.csv").write_text(
@@ -110,7 +113,7 @@ def test_tables_show_mean_and_range_over_seeds_beside_the_thesis(report):
 
 def test_test_case_section_checks_tc1_at_80_percent(report):
     text = (report[1] / "report.md").read_text()
-    assert "| MVDeepMDP | 3 | 90 [80-100] |" in text and text.count("| pass |") == 1
+    assert "| MVDeepMDP | 3 | 90 [80-100] |" in text and text.count("| pass |") == 2  # and the evaluated probe
     assert "| DrQ | 2 | 15 [10-20] |" in text and "FAIL (15 %)" in text
 
 
@@ -215,3 +218,14 @@ def test_budget_table_reads_success_at_matched_update_counts(report):
     assert "| DrQ | seed0 | 10 % (5.0k) | 20 % (10.0k) | - | - | 20.0k, 3900, 30 % |" in md
     assert "| SAC, chapter-3 runs | seed0 | 10 % (4.0k) | 16 % (7.0k) | 80 % (14.0k) | 100 % (20.0k) | 20.0k, 6000, 100 % |" in md
     assert summary["budget"]["DrQ"]["seed0"]["4000"] is None and "MVDeepMDP" not in summary["budget"]
+
+
+def test_probes_with_an_evaluation_get_their_test_cases_in_the_report_and_the_readme_table(report):
+    _, out, _ = report
+    text, table = (out / "report.md").read_text(), (out / "table.md").read_text()
+    row = "| DeepMDP, SAC's protocol, no transition term | 1 | " + " | ".join(["95"] * 7) + " | pass |"
+    assert row in text and row in table
+    assert "| SAC, chapter-3 runs | 1 |" not in text  # a curve alone is no evaluated probe
+    # the README table holds the method and probe tables, headings turned to bold lines, no plots
+    assert "| MVDeepMDP | 3 | 90 [80-100] |" in table and "**Training part (part1 / pcb1), 7 test cases**" in table
+    assert "##" not in table and "![" not in table
