@@ -313,21 +313,18 @@ results-ch4-sac-protocol-stopgrad-probe: setup
 	$(EXPERIMENT) mvdeepmdp_stopgrad_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- \
 		pipeline=mvdeepmdp_cpu fusion=gpoe ablation=stop_gradient uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) \
 		env.l_xy_mm=2.0 env.l_psi_deg=3.0 train.updates_per_batch=3
-# The same protocol for DrQ (2 mm / 3 deg, 3 updates per rollout, not its preset's 5 mm / 15 deg and 2): whether
-# the chapter-4 shortfall of an augmentation method is its protocol, with sac_cpu's recipe otherwise unchanged.
-# The buffer goes into the checkpoints (~1 GB at 20k frames): at ~2x the cost of a sac_cpu update the run spans sessions.
-.PHONY: results-ch4-drq-sac-protocol-probe
-results-ch4-drq-sac-protocol-probe: setup
-	$(EXPERIMENT) drq_cpu_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=drq_cpu \
-		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 train.updates_per_batch=3 \
-		train.save_buffer=true
-# And for DeepMDP: a deterministic latent (projection of the concatenated embeddings, as sac_cpu's encoder plus one
-# layer) with latent transition and reward models; beside the MVDeepMDP probes it separates the stochastic fused
-# latent from the auxiliary latent-model objective as the cause of MVDeepMDP's shortfall.
-.PHONY: results-ch4-deepmdp-sac-protocol-probe
-results-ch4-deepmdp-sac-protocol-probe: setup
-	$(EXPERIMENT) deepmdp_cpu_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=deepmdp_cpu \
-		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 train.updates_per_batch=3
+# sac_cpu's protocol (2 mm / 3 deg, 3 updates per rollout, not the presets' 5 mm / 15 deg and 2) for each
+# representation learner, its recipe otherwise unchanged: whether a chapter-4 shortfall is the protocol. DrQ: an
+# augmentation method; DeepMDP: a deterministic latent (sac_cpu's encoder plus a projection layer) with latent
+# transition and reward models, which beside the MVDeepMDP probes separates the stochastic fused latent from the
+# latent-model objective. The buffer goes into the checkpoints (~1 GB at 20k frames): at 1.4-2.4x the cost of a
+# sac_cpu update a run spans sessions and resumes.
+CH4_SAC_PROTOCOL := env.l_xy_mm=2.0 env.l_psi_deg=3.0 train.updates_per_batch=3
+CH4_PROTOCOL_PROBES := $(patsubst %,results-ch4-%-sac-protocol-probe,$(filter-out sac,$(CH4_METHODS)))
+.PHONY: $(CH4_PROTOCOL_PROBES)
+$(CH4_PROTOCOL_PROBES): results-ch4-%-sac-protocol-probe: setup
+	$(EXPERIMENT) $*_cpu_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=$*_cpu \
+		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) train.save_buffer=true
 # Is DeepMDP's latent-model objective what keeps its cameras out? The same run without the transition term (the
 # reward term alone still trains the projection); the buffer goes into the checkpoints, so a resume continues the run.
 .PHONY: results-ch4-deepmdp-no-transition-probe
