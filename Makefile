@@ -60,7 +60,7 @@ BASELINE_METHODS := straight_down random_search spiral_search pose_servo
 	results-sac-cpu-thesis results-sac-cpu-realistic results-camera-resolution results-perception-probe results-perception-probe-frozen results-posterior-snr results-occlusion \
 	results-ch3-figures readme results-action-sensitivity \
 	results-mvdeepmdp-gpoe-thesis results-mvdeepmdp-moe-thesis results-mvdeepmdp-gpoe-stopgrad-thesis \
-	results-mvdeepmdp-gpoe-klbalance-thesis results-mvdeepmdp-gpoe-beta-perdim-thesis results-mvdeepmdp-moe-klbalance-thesis \
+	results-mvdeepmdp-gpoe-klbalance-thesis results-mvdeepmdp-gpoe-beta-perdim-thesis results-mvdeepmdp-gpoe-beta-perdim-30k-thesis results-mvdeepmdp-moe-klbalance-thesis \
 	results-mvdeepmdp-gpoe-klbalance-fixedweights-thesis results-kl-balance-probe results-ch3-aggregate \
 	results-mvdeepmdp-diagnostics
 
@@ -132,6 +132,11 @@ KL_PER_DIM_BETA ?= 0.0078125
 results-mvdeepmdp-gpoe-beta-perdim-thesis: setup
 	$(EXPERIMENT) mvdeepmdp_gpoe_beta_perdim_thesis --seeds 0 --jobs 1 -- pipeline=mvdeepmdp_cpu fusion=gpoe \
 		uncertainty=thesis loss.beta=$(KL_PER_DIM_BETA)
+# The same at 30k env steps (the 20k run was still rising: rolling success 0.28 / 0.44 / 0.46 at 14k / 17.5k / 20k);
+# the buffer goes into the checkpoints, so the run resumes across sessions.
+results-mvdeepmdp-gpoe-beta-perdim-30k-thesis: setup
+	$(EXPERIMENT) mvdeepmdp_gpoe_beta_perdim_30k_thesis --seeds 0 --jobs 1 -- pipeline=mvdeepmdp_cpu fusion=gpoe \
+		uncertainty=thesis loss.beta=$(KL_PER_DIM_BETA) train.total_env_steps=$(SAC_LONG_STEPS) train.save_buffer=true
 # Training diagnostics (rolling success, KLs, encoder stds, gPoE weights) of every MVDeepMDP result.
 results-mvdeepmdp-diagnostics: setup
 	for h in results/mvdeepmdp_*/seed*/history.csv; do weights=""; \
