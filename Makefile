@@ -286,28 +286,27 @@ results-ch4-update-probe: setup
 results-ch4-keypoint-probe: setup
 	$(EXPERIMENT) mvdeepmdp_cpu_realistic_kp01 --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- $(MVDEEPMDP_CH4) \
 		fusion=gpoe uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) +model.encoder_kwargs.keypoint_temperature=0.1
+# sac_cpu's protocol in `realistic`: the chapter-3 disturbance and 3 updates per 10-step rollout.
+CH4_SAC_PROTOCOL := env.l_xy_mm=2.0 env.l_psi_deg=3.0 train.updates_per_batch=3
 # Fourth probe: both of sac_cpu's differences at once (the chapter-3 2 mm / 3 deg disturbance and 3 updates per
 # rollout): MVDeepMDP trained as the one image method that reaches 100 % in `realistic`.
 .PHONY: results-ch4-sac-protocol-probe
 results-ch4-sac-protocol-probe: setup
 	$(EXPERIMENT) mvdeepmdp_cpu_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- $(MVDEEPMDP_CH4) \
-		fusion=gpoe uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 \
-		train.updates_per_batch=3
+		fusion=gpoe uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL)
 # Fifth probe: the same with the naive mean of the experts' means instead of gPoE, which gives each camera a fixed
 # 1/M share of the fused mean whatever its std or learned weight (gPoE moved its weight off the cameras).
 .PHONY: results-ch4-sac-protocol-naive-probe
 results-ch4-sac-protocol-naive-probe: setup
 	$(EXPERIMENT) mvdeepmdp_naive_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- $(MVDEEPMDP_CH4) \
-		fusion=naive uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 \
-		train.updates_per_batch=3
+		fusion=naive uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL)
 # Sixth probe: gPoE under the same protocol with SAC (critic, actor, collection) reading the fused posterior's mean
 # instead of a sample (loss.sample_latent=false; the ELBO still samples): whether the sampling noise of z_joint, of
 # the size of the camera stds, hides the small frame-to-frame variation of the camera means from the critic.
 .PHONY: results-ch4-sac-protocol-mean-probe
 results-ch4-sac-protocol-mean-probe: setup
 	$(EXPERIMENT) mvdeepmdp_mean_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- $(MVDEEPMDP_CH4) \
-		fusion=gpoe loss.sample_latent=false uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 \
-		env.l_psi_deg=3.0 train.updates_per_batch=3
+		fusion=gpoe loss.sample_latent=false uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL)
 # Seventh probe: gPoE under the same protocol with the stop-gradient on the next-step posterior of every KL
 # (ablation=stop_gradient; not the thesis): in `realistic` the camera posteriors of every run above collapse to
 # constants (results/posterior_snr/: mean spread over 3000 frames <= 0.002 against a posterior std of 0.24-0.66),
@@ -317,14 +316,13 @@ results-ch4-sac-protocol-mean-probe: setup
 results-ch4-sac-protocol-stopgrad-probe: setup
 	$(EXPERIMENT) mvdeepmdp_stopgrad_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- \
 		pipeline=mvdeepmdp_cpu fusion=gpoe ablation=stop_gradient uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) \
-		env.l_xy_mm=2.0 env.l_psi_deg=3.0 train.updates_per_batch=3
+		$(CH4_SAC_PROTOCOL)
 # sac_cpu's protocol (2 mm / 3 deg, 3 updates per rollout, not the presets' 5 mm / 15 deg and 2) for each
 # representation learner, its recipe otherwise unchanged: whether a chapter-4 shortfall is the protocol. DrQ: an
 # augmentation method; DeepMDP: a deterministic latent (sac_cpu's encoder plus a projection layer) with latent
 # transition and reward models, which beside the MVDeepMDP probes separates the stochastic fused latent from the
 # latent-model objective. The buffer goes into the checkpoints (~1 GB at 20k frames): at 1.4-2.4x the cost of a
 # sac_cpu update a run spans sessions and resumes.
-CH4_SAC_PROTOCOL := env.l_xy_mm=2.0 env.l_psi_deg=3.0 train.updates_per_batch=3
 CH4_PROTOCOL_PROBES := $(patsubst %,results-ch4-%-sac-protocol-probe,$(filter-out sac,$(CH4_METHODS)))
 .PHONY: $(CH4_PROTOCOL_PROBES)
 $(CH4_PROTOCOL_PROBES): results-ch4-%-sac-protocol-probe: setup
@@ -335,22 +333,20 @@ $(CH4_PROTOCOL_PROBES): results-ch4-%-sac-protocol-probe: setup
 .PHONY: results-ch4-deepmdp-no-transition-probe
 results-ch4-deepmdp-no-transition-probe: setup
 	$(EXPERIMENT) deepmdp_notransition_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- \
-		pipeline=deepmdp_cpu uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 \
-		train.updates_per_batch=3 loss.transition_coef=0.0 train.save_buffer=true
+		pipeline=deepmdp_cpu uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.transition_coef=0.0 train.save_buffer=true
 # DeepMDP with its transition term kept but measured against a fixed target, sg(phi(s')), as the DeepMDP baseline of
 # DBC's code: whether the term blocks learning by shrinking its own target (a collapsing latent) or by what it asks.
 .PHONY: results-ch4-deepmdp-detached-target-probe
 results-ch4-deepmdp-detached-target-probe: setup
 	$(EXPERIMENT) deepmdp_detachnext_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- \
-		pipeline=deepmdp_cpu uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) env.l_xy_mm=2.0 env.l_psi_deg=3.0 \
-		train.updates_per_batch=3 loss.detach_next_latent=true train.save_buffer=true
+		pipeline=deepmdp_cpu uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.detach_next_latent=true train.save_buffer=true
 # DeepMDP learns under that protocol once its transition term is gone: is MVDeepMDP's KL to the transition prior
 # the same block? Probe (6) with the KL 128x lighter (beta 1/128, its per-dimension mean), nothing else changed.
 .PHONY: results-ch4-sac-protocol-beta-probe
 results-ch4-sac-protocol-beta-probe: setup
 	$(EXPERIMENT) mvdeepmdp_beta_perdim_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- \
 		$(MVDEEPMDP_CH4) fusion=gpoe loss.beta=$(KL_PER_DIM_BETA) uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) \
-		env.l_xy_mm=2.0 env.l_psi_deg=3.0 train.updates_per_batch=3 train.save_buffer=true
+		$(CH4_SAC_PROTOCOL) train.save_buffer=true
 # Figs. 4.5 / 4.7 / 4.8: MVDeepMDP variants (the gPoE / none / independent member is results-ch4-mvdeepmdp),
 # each evaluated zero-shot on Table 4.2 (transferability); 3 seeds for the fusions, CH4_VARIANT_SEEDS (2) else.
 CH4_VARIANT_SEEDS ?= 0 1

@@ -18,7 +18,7 @@ from __future__ import annotations
 import csv
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -166,8 +166,11 @@ PROBE_TEST_CASE_INTRO = ("Runs beside the methods, evaluated after training, sam
                          "Makefile target says which); their curves are in the report's training-budget table.")
 
 
-def _test_case_section(runs: Mapping[str, Mapping[str, Mapping[str, list[dict]]]], *,
-                       heading: str = "## Training part (part1 / pcb1), 7 test cases",
+TEST_CASE_TITLE = "Training part (part1 / pcb1), 7 test cases"
+PROBE_TEST_CASE_TITLE = "Probes of the shortfall: the 7 test cases after training"
+
+
+def _test_case_section(runs: Mapping[str, Mapping[str, Mapping[str, list[dict]]]], *, heading: str,
                        intro: str = TEST_CASE_INTRO, first_column: str = "Method") -> list[str]:
     cases = range(1, 8)
     lines = [heading, "", intro, "",
@@ -410,7 +413,8 @@ def _latents_section(separation: Mapping[str, Mapping[str, float]], figure: Path
 
 def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2000, seed: int = 0,
                  experiments: Mapping[str, str] | None = None) -> dict[str, Any]:
-    """Build ``out_dir/report.md`` (+ summary.json, table.md for the README, plots) from whatever `results_root` holds; returns the summary."""
+    """Build ``out_dir/report.md`` (+ summary.json, table.md for the README, plots) from whatever `results_root`
+    holds; returns the summary."""
     experiments = dict(EXPERIMENTS if experiments is None else experiments)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -427,16 +431,18 @@ def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2
         status = ("missing: run `make results-ch4-" + m.lower() + "`" if n == 0 else
                   f"{n} of {MIN_SEEDS} seeds" if n < MIN_SEEDS else "complete")
         lines.append(f"| {m} | `results/{e}` | {n} | {status} |")
-    method_cases = _test_case_section(present)
     probe_runs = {label: r for label, e in BUDGET_RUNS.items()
                   if label not in experiments and (r := load_method_runs(results_root, e))}
-    probe_cases = _test_case_section(probe_runs, heading="## Probes of the shortfall: the 7 test cases after training",
-                                     intro=PROBE_TEST_CASE_INTRO, first_column="Probe")
-    lines += [""] + method_cases + probe_cases
+
+    def test_cases(heading: Callable[[str], str]) -> list[str]:
+        return (_test_case_section(present, heading=heading(TEST_CASE_TITLE))
+                + _test_case_section(probe_runs, heading=heading(PROBE_TEST_CASE_TITLE), intro=PROBE_TEST_CASE_INTRO,
+                                     first_column="Probe"))
+
+    lines += [""] + test_cases(lambda title: f"## {title}")
     # the README's chapter-4 block (scripts/readme_tables.py includes a results folder's table.md)
-    (out_dir / "table.md").write_text("\n".join(
-        [line.replace("## ", "**", 1) + "** (`results/chapter4/report.md`)" if line.startswith("## ") else line
-         for line in method_cases + probe_cases]).rstrip("\n") + "\n")
+    readme_lines = test_cases(lambda title: f"**{title}** (`results/chapter4/report.md`)")
+    (out_dir / "table.md").write_text("\n".join(readme_lines).rstrip("\n") + "\n")
 
     for name in SCENARIOS:
         rows = {m: [row for _, row in _labelled(r, m, (name,))] for m, r in present.items()}
