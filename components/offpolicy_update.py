@@ -4,15 +4,14 @@ SAC runs on the features a *representation* module writes; auxiliary representat
 (MVDeepMDP's ELBO, and the next methods' losses) plug in beside it, each with its own optimizer.
 Per update ``n`` (counted from 1) on one sampled batch::
 
-    0. augment      optional Transform on the sampled batch (DrQ / SVEA plug in here; stored frames untouched);
-                    with ``critic_views`` (components/critic_views.py) the critic sees several augmented copies of
-                    it, target averaged over the target views (DrQ K/M, SVEA alpha/beta); view 0 is then the batch
-                    of steps 3-4
+    0. augment      optional Transform on the sampled batch (DrQ / SVEA; stored frames untouched); with
+                    ``critic_views`` (components/critic_views.py) the critic sees several augmented copies, target
+                    averaged over the target views (DrQ K/M, SVEA alpha/beta); view 0 feeds steps 3-4
     1. represent    representation(td): features of obs (with graph) and of ("next", obs) (no graph, unless
                     an objective needs the next-step graph, e.g. the ELBO without stop-gradient)
     2. critic       Alg. 7 line 12: L_Q = SACLoss.qvalue_v2_loss; backward; clip; critic optimizer step
-    3. model        line 13: for each objective, L = sum of its loss_* terms on the same td; backward; clip;
-                    its optimizer step
+    3. model        line 13: per objective, L = sum of its loss_* terms on the same td; backward (the first
+                    one's with L_Q's where they share no parameter: ``one_backward``); clip; its optimizer step
     4. actor, alpha lines 14-15, every `actor_update_every` updates: the representation is recomputed with
                     the updated parameters (no graph: SAC-AE, no actor gradient into the representation)
                     and SACLoss.actor_loss / alpha_loss run on it with the updated critic
@@ -126,6 +125,9 @@ class OffPolicyUpdater:
         actor_update_every: actor/alpha period (thesis: 2).
         critic_trains_representation: let the critic's gradient reach the representation.
         max_grad_norm: clip each optimizer's gradient norm to this (None: no clipping).
+        one_backward: where the critic's step moves no representation parameter and the first objective owns
+            no critic parameter, one backward of ``L_Q + L_objective`` feeds both steps (same gradients, same
+            order; the encoders' backward on the observation runs once). False: a backward per step (tested equal).
     """
 
     def __init__(
@@ -143,6 +145,7 @@ class OffPolicyUpdater:
         actor_update_every: int = 2,
         critic_trains_representation: bool = True,
         max_grad_norm: float | None = None,
+        one_backward: bool = True,
     ) -> None:
         if int(actor_update_every) < 1:
             raise ValueError(f"actor_update_every must be >= 1, got {actor_update_every}")
@@ -174,6 +177,9 @@ class OffPolicyUpdater:
         if self._critic_moves_representation and not self.critic_trains_representation:
             raise ValueError("critic_trains_representation=False, but the critic optimizer holds "
                              "representation parameters")
+        owned = [{id(p) for p in [*_params(o.optimizer), *o.loss.parameters()]} for o in self.objectives[:1]]
+        self.one_backward = bool(one_backward) and bool(owned) and not self._critic_moves_representation and \
+            not owned[0] & {id(p) for p in _params(critic_optimizer)}  # else its gradient would reach the critic
 
     # ---------------------------------------------------------------------------- optimizers
     @property
@@ -243,18 +249,25 @@ class OffPolicyUpdater:
         raise NonFiniteLossError(f"non-finite term(s) {bad} at update {n}: {detail}. Steps already applied in "
                                  f"this update: {applied or 'none'}; the failing step changed no parameter.")
 
-    def _step(self, name: str, optimizer, loss: torch.Tensor, n: int, stats: dict, applied: list[str], *,
+    def _step(self, name: str, optimizer, loss: torch.Tensor | None, n: int, stats: dict, applied: list[str], *,
               retain_graph: bool = False, zero_grad: bool = True) -> None:
-        """backward -> clip -> step of one optimizer; the caller has checked ``loss`` is finite."""
-        if zero_grad:
-            optimizer.zero_grad(set_to_none=True)
-        loss.backward(retain_graph=retain_graph)
+        """backward -> clip -> step of one optimizer; the caller has checked ``loss`` is finite (None: backward done)."""
+        if loss is not None:
+            if zero_grad:
+                optimizer.zero_grad(set_to_none=True)
+            loss.backward(retain_graph=retain_graph)
         if self.max_grad_norm is not None:
             norm = torch.nn.utils.clip_grad_norm_(_params(optimizer), self.max_grad_norm)
             self._check_finite({f"grad_norm_{name}": norm}, n, applied)
             stats[f"grad_norm_{name}"] = float(norm)
         optimizer.step()
         applied.append(name)
+
+    def _objective_terms(self, objective: RepresentationObjective, td: TensorDictBase, n: int, applied: list[str]):
+        out = objective.loss(td)  # (its output, its finite loss_* terms)
+        terms = {k: v for k, v in out.items() if str(k).startswith("loss_")}
+        self._check_finite(terms, n, applied)
+        return out, terms
 
     # ---------------------------------------------------------------------------- update
     def update(self, batch: TensorDictBase) -> dict[str, object]:
@@ -269,9 +282,13 @@ class OffPolicyUpdater:
         # 1.-2. represent, critic (line 12)
         sampled, td, loss_q, td_error = self._critic_loss(sampled)
         self._check_finite({"loss_qvalue": loss_q}, n, applied)
-        keep_graph = bool(self.objectives) and not self._critic_moves_representation
-        # the critic's gradient on representation parameters owned by an objective waits for that step
-        self._step("critic", self.critic_optimizer, loss_q, n, stats, applied, retain_graph=keep_graph)
+        first = self._objective_terms(self.objectives[0], td, n, applied) if self.one_backward else None
+        if first is not None:  # one backward for the critic's step and the first objective's
+            (loss_q + sum(first[1].values())).backward()
+        # else the critic's gradient on representation parameters owned by an objective waits for that step
+        keep_graph = bool(self.objectives) and not self._critic_moves_representation and first is None
+        self._step("critic", self.critic_optimizer, None if first else loss_q, n, stats, applied,
+                   retain_graph=keep_graph)
         stats["loss_qvalue"] = float(loss_q.detach())
 
         # 3. model objectives (line 13), each on the representation as the previous steps left it; an
@@ -279,11 +296,10 @@ class OffPolicyUpdater:
         for i, objective in enumerate(self.objectives):
             if i > 0 or self._critic_moves_representation:
                 td = self.represent(sampled)  # the previous step moved parameters this graph was built from
-            out = objective.loss(td)
-            terms = {k: v for k, v in out.items() if str(k).startswith("loss_")}
-            self._check_finite(terms, n, applied)
-            self._step(objective.name, objective.optimizer, sum(terms.values()), n, stats, applied,
-                       zero_grad=False)
+            done = i == 0 and first is not None
+            out, terms = first if done else self._objective_terms(objective, td, n, applied)
+            self._step(objective.name, objective.optimizer, None if done else sum(terms.values()), n, stats,
+                       applied, zero_grad=False)
             stats.update({str(k): float(v.detach()) for k, v in out.items() if v.numel() == 1})
 
         # 4. actor and temperature (lines 14-15) on the updated representation and critic

@@ -1,7 +1,7 @@
 """Learner throughput benchmark: SAC updates per second on synthetic replay batches.
 
-Measures (each one function registered in ``MEASUREMENTS``; add e.g.
-``mvdeepmdp_pixels_updates_per_s`` by writing one more ``@measurement(...)`` function):
+Measures (each one function registered in ``MEASUREMENTS``; add one by writing one more
+``@measurement(...)`` function):
 
 * ``sac_state_updates_per_s``        state-only SAC, pose/twist/wrench concatenated (18-d), no encoder
 * ``sac_pixels_updates_per_s``       two cameras + state, shared encoder, encode-once updater
@@ -10,8 +10,10 @@ Measures (each one function registered in ``MEASUREMENTS``; add e.g.
   ``channels_last_speedup`` and ``compiled_speedup`` against ``sac_pixels_updates_per_s``
 * ``sac_pixels_naive_updates_per_s`` same networks composed the plain TorchRL way (SACLoss
   re-encodes on every actor/critic call), same update schedule (actor every 2nd update)
-* ``mvdeepmdp_pixels_updates_per_s`` full MVDeepMDP update (gPoE, latent 128, same cameras/CNN/batch);
-  the JSON adds ``mvdeepmdp_vs_sac_time_ratio`` = sac_pixels / mvdeepmdp_pixels updates per second
+* ``mvdeepmdp_pixels_updates_per_s`` full MVDeepMDP update (gPoE, latent 128, same cameras/CNN/batch), the
+  ELBO as written; the JSON adds ``mvdeepmdp_vs_sac_time_ratio`` = sac_pixels / mvdeepmdp_pixels updates per s
+* ``mvdeepmdp_pixels_stopgrad_updates_per_s`` the same with the stop-gradient ablation: what the key above
+  measured before the off-policy core (compare commits with ``scripts/bench_learner_vs_commit.py``)
 
 Batches are sampled from a prioritized replay buffer (alpha 0.6, beta 0.4, priorities updated
 from ``td_error`` after each update, as in training) filled with random data drawn from the real
@@ -215,10 +217,7 @@ def bench_sac_pixels_naive(ctx: BenchContext) -> float:
     return time_updates(ctx, make_sac_updater(_pixel_modules(ctx), naive=True).update)
 
 
-@measurement("mvdeepmdp_pixels_updates_per_s")
-def bench_mvdeepmdp_pixels(ctx: BenchContext) -> float:
-    """Full MVDeepMDP update (Algorithm 7: ELBO on Phi + SAC on z_joint), gPoE, latent 128, same cameras,
-    CNN channels and batch as ``sac_pixels_updates_per_s``."""
+def _mvdeepmdp_update(ctx: BenchContext, **loss_options) -> Callable:
     from peginsert.components.elbo_loss import make_mvdeepmdp_updater
     from peginsert.components.mvdeepmdp import make_mvdeepmdp
 
@@ -231,7 +230,22 @@ def bench_mvdeepmdp_pixels(ctx: BenchContext) -> float:
         image_channels=CHANNEL_PRESETS[ctx.args.channels],
         device=ctx.device,
     )
-    return time_updates(ctx, make_mvdeepmdp_updater(model, ctx.action_spec, device=ctx.device).update)
+    return make_mvdeepmdp_updater(model, ctx.action_spec, device=ctx.device, **loss_options).update
+
+
+@measurement("mvdeepmdp_pixels_updates_per_s")
+def bench_mvdeepmdp_pixels(ctx: BenchContext) -> float:
+    """Full MVDeepMDP update (Algorithm 7: ELBO on Phi + SAC on z_joint), gPoE, latent 128, same cameras,
+    CNN channels and batch as ``sac_pixels_updates_per_s``; the ELBO as written (next-step posterior
+    differentiated, so the next observation's encoder pass gets a backward too)."""
+    return time_updates(ctx, _mvdeepmdp_update(ctx))
+
+
+@measurement("mvdeepmdp_pixels_stopgrad_updates_per_s")
+def bench_mvdeepmdp_pixels_stopgrad(ctx: BenchContext) -> float:
+    """The same update with the ``ablation`` stop-gradient on the next-step posterior: the computation that
+    ``mvdeepmdp_pixels_updates_per_s`` measured before the off-policy core (commit 789cc3c and earlier)."""
+    return time_updates(ctx, _mvdeepmdp_update(ctx, detach_next_posterior=True))
 
 
 # --------------------------------------------------------------------------------------------------

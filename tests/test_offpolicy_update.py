@@ -190,14 +190,49 @@ def test_sac_alpha_loss_matches_sac_loss_forward(env, sac_batch):
     assert not torch.allclose(ours, unweighted)
 
 
-def test_non_finite_model_term_names_the_applied_steps():
+@pytest.mark.parametrize("one_backward", [True, False], ids=["one_backward", "backward_per_step"])
+def test_non_finite_model_term_names_the_applied_steps(one_backward):
+    """One backward checks the ELBO before any step, so nothing moves; one backward per step has stepped the critic."""
     model = mvdeepmdp_model("gpoe")
     up = make_mvdeepmdp_updater(model, mvdeepmdp_specs()[1], hidden=(32, 32))
+    assert up.one_backward  # the ELBO owns no critic parameter and the critic's optimizer no Phi parameter
+    up.one_backward = one_backward
     model.reward_decoder.register_forward_hook(lambda mod, args, out: out * float("nan"))  # the ELBO only
     phi = [p.detach().clone() for p in model.parameters()]
-    with pytest.raises(NonFiniteLossError, match=r"loss_reward.*Steps already applied in this update: \['critic'\]"):
+    critic = [p.detach().clone() for p in up.loss.qvalue_network_params.values(True, True)]
+    applied = r"none" if one_backward else r"\['critic'\]"
+    with pytest.raises(NonFiniteLossError, match=rf"loss_reward.*Steps already applied in this update: {applied}"):
         up.update(mvdeepmdp_batch(seed=10))
     assert all(torch.equal(a, b.detach()) for a, b in zip(phi, model.parameters()))  # the model step did not run
+    critic_kept = all(torch.equal(a, b.detach()) for a, b in zip(critic, up.loss.qvalue_network_params.values(True, True)))
+    assert critic_kept == one_backward
+
+
+@pytest.mark.parametrize("detach_next_posterior", [False, True], ids=["as_written", "stop_gradient"])
+def test_one_backward_equals_one_backward_per_step(detach_next_posterior):
+    """L_Q + L_ELBO in one backward gives each optimizer the gradient that two backwards give it: after three
+    updates (two with the actor) every parameter and every logged term agrees to float rounding."""
+    runs = []
+    for one_backward in (True, False):
+        torch.manual_seed(0)
+        model = mvdeepmdp_model("gpoe")
+        up = make_mvdeepmdp_updater(model, mvdeepmdp_specs()[1], hidden=(32, 32),
+                                    detach_next_posterior=detach_next_posterior, max_grad_norm=1.0)
+        up.one_backward = one_backward
+        initial = [p.detach().clone() for p in model.parameters()]
+        torch.manual_seed(4)
+        stats = [up.update(mvdeepmdp_batch(seed=10 + i)) for i in range(3)]
+        params = [p.detach().clone() for p in model.parameters()] + \
+            [p.detach().clone() for p in up.loss.parameters()]
+        runs.append((params, stats))
+    (p1, s1), (p2, s2) = runs
+    assert len(p1) == len(p2) and len(p1) > 20
+    for a, b in zip(p1, p2):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    assert sum(not torch.equal(a, b) for a, b in zip(p1, initial)) > 20  # the updates moved Phi
+    for a, b in zip(s1, s2):
+        for k in ("loss_qvalue", "elbo", "grad_norm_critic", "grad_norm_representation"):
+            torch.testing.assert_close(torch.tensor(a[k]), torch.tensor(b[k]), rtol=1e-5, atol=1e-6)
 
 
 def test_state_dict_round_trip_and_missing_optimizer_is_named():

@@ -348,3 +348,25 @@ def test_bench_learner_smoke(capsys):
         result["sac_pixels_channels_last_updates_per_s"] / result["sac_pixels_updates_per_s"], 3)
     assert result["channels"] == "cpu" and result["batch"] == 8 and result["image_size"] == 16
     assert {"threads", "device"} <= result.keys()
+
+
+def test_bench_learner_vs_commit_times_both_trees_and_pairs_renamed_keys(tmp_path, capsys):
+    path = Path(__file__).resolve().parents[1] / "scripts" / "bench_learner_vs_commit.py"
+    spec = importlib.util.spec_from_file_location("bench_learner_vs_commit", path)
+    vs = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(vs)
+    bench = "--updates 1 --warmup 1 --batch 8 --image-size 16 --channels cpu --specs synthetic --only"
+    keys = ["sac_state_updates_per_s", "mvdeepmdp_pixels_updates_per_s"]
+    out = tmp_path / "vs.json"
+    result = vs.main(["--base", "HEAD", "--rounds", "1", "--out", str(out),
+                      "--pair", "mvdeepmdp_pixels_updates_per_s=sac_state_updates_per_s", "--", *bench.split(), *keys])
+    assert json.loads(out.read_text())["keys"] == result["keys"]
+    assert len(result["now_runs"]) == len(result["base_runs"]) == 1
+    for key, row in result["keys"].items():
+        assert row["now"] == round(result["now_runs"][0][key], 4) > 0
+        assert row["base"] == round(result["base_runs"][0][row["base_key"]], 4) > 0
+        assert row["ratio"] == round(row["now"] / row["base"], 3)
+    assert result["keys"]["mvdeepmdp_pixels_updates_per_s"]["base_key"] == "sac_state_updates_per_s"
+    with pytest.raises(SystemExit):
+        vs.main(["--base", "no-such-commit-0123", "--", "--only", "sac_state_updates_per_s"])
+    assert "is not a commit" in capsys.readouterr().err

@@ -1,0 +1,115 @@
+"""bench_learner.py here against the same script at an earlier commit, in one run on the same machine state.
+
+A timing is only comparable with a baseline measured beside it (other jobs, thermal state and oneDNN's kernel
+choice all move absolute rates). This script checks the base commit out into a temporary git worktree, makes
+its ``peginsert`` package importable from there (the package maps ``components``/``envs``/``pipelines`` of the
+repo root, see pyproject.toml), and runs the two ``bench_learner.py --json`` in alternation, ``--rounds``
+times each, so slow drift hits both alike. Per key it reports the median updates/s of each side and their
+ratio (``ratio`` > 1: faster now).
+
+    python scripts/bench_learner_vs_commit.py --base 789cc3c --rounds 2 --out results/benchmarks/x.json \\
+        -- --channels cpu --threads 1
+
+Keys that measure a different computation under the same name are mapped with ``--pair NOW=BASE`` (e.g.
+``--pair mvdeepmdp_pixels_stopgrad_updates_per_s=mvdeepmdp_pixels_updates_per_s``: before the off-policy
+core, the MVDeepMDP key measured the stop-gradient ELBO).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGE_DIRS = ("components", "envs", "pipelines")
+
+
+def package_root_for(tree: Path, root: Path) -> Path:
+    """``root/peginsert/<dir>`` -> ``tree/<dir>``: the tree's code first on PYTHONPATH, whatever is installed."""
+    (root / "peginsert").mkdir(parents=True)
+    for name in PACKAGE_DIRS:
+        (root / "peginsert" / name).symlink_to(tree / name, target_is_directory=True)
+    return root
+
+
+def run_bench(tree: Path, package_root: Path, bench_args: list[str]) -> dict:
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(package_root), env.get("PYTHONPATH")]))
+    cmd = [sys.executable, str(tree / "scripts" / "bench_learner.py"), "--json", *bench_args]
+    proc = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed in {tree} (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def compare(now: list[dict], base: list[dict], pairs: dict[str, str]) -> dict[str, dict]:
+    out = {}
+    for key in now[0]:
+        base_key = pairs.get(key, key)
+        if not key.endswith("_updates_per_s") or base_key not in base[0]:
+            continue
+        a = statistics.median(r[key] for r in now)
+        b = statistics.median(r[base_key] for r in base)
+        out[key] = {"now": round(a, 4), "base": round(b, 4), "base_key": base_key, "ratio": round(a / b, 3)}
+    return out
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--base", required=True, help="git commit (or ref) to compare against")
+    p.add_argument("--rounds", type=int, default=2, help="runs of each side, alternating")
+    p.add_argument("--pair", action="append", default=[], metavar="NOW=BASE", help="key now = key at base")
+    p.add_argument("--out", type=Path, default=None, help="write the JSON here")
+    p.add_argument("bench_args", nargs="*", help="arguments for bench_learner.py (after --)")
+    args = p.parse_args(argv)
+    if args.rounds < 1:
+        p.error(f"--rounds must be >= 1, got {args.rounds}")
+    pairs = {}
+    for item in args.pair:
+        if item.count("=") != 1:
+            p.error(f"--pair takes NOW=BASE, got {item!r}")
+        k, v = item.split("=")
+        pairs[k] = v
+    commit = subprocess.run(["git", "rev-parse", "--verify", f"{args.base}^{{commit}}"], cwd=REPO,
+                            capture_output=True, text=True)
+    if commit.returncode != 0:
+        p.error(f"--base {args.base!r} is not a commit of {REPO}: {commit.stderr.strip()}")
+    base_commit = commit.stdout.strip()
+    load_before = os.getloadavg()  # other jobs on the machine slow both sides alike, but say so
+    with tempfile.TemporaryDirectory(prefix="bench_base_") as tmp:
+        tree = Path(tmp) / "tree"
+        subprocess.run(["git", "worktree", "add", "--detach", str(tree), base_commit], cwd=REPO, check=True,
+                       capture_output=True)
+        try:
+            sides = (("now", [], REPO, package_root_for(REPO, Path(tmp) / "pkg_now")),
+                     ("base", [], tree, package_root_for(tree, Path(tmp) / "pkg_base")))
+            now, base = sides[0][1], sides[1][1]
+            for i in range(args.rounds):
+                for label, runs, where, pkg in sides:
+                    print(f"# round {i + 1}/{args.rounds}: {label}", file=sys.stderr, flush=True)
+                    runs.append(run_bench(where, pkg, args.bench_args))
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=REPO, capture_output=True)
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO,
+                                capture_output=True, text=True).stdout.strip())
+    result = {"head": head, "head_has_uncommitted_changes": dirty, "base": base_commit, "rounds": args.rounds,
+              "loadavg_1min_before_after": [round(load_before[0], 2), round(os.getloadavg()[0], 2)],
+              "bench_args": args.bench_args,
+              "keys": compare(now, base, pairs), "now_runs": now, "base_runs": base}
+    text = json.dumps(result, indent=1)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text + "\n")
+    print(json.dumps(result["keys"]))
+    return result
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
