@@ -8,7 +8,10 @@ times each, so slow drift hits both alike. Per key it reports the median updates
 ratio (``ratio`` > 1: faster now).
 
     python scripts/bench_learner_vs_commit.py --base 789cc3c --rounds 2 --out results/benchmarks/x.json \\
-        -- --channels cpu --threads 1
+        --keys sac_state_updates_per_s sac_pixels_updates_per_s -- --channels cpu --threads 1
+
+``--keys`` picks measurements (default: all of each side); each side runs those of them its script has, plus
+the base keys that ``--pair`` names.
 
 Keys that measure a different computation under the same name are mapped with ``--pair NOW=BASE`` (e.g.
 ``--pair mvdeepmdp_pixels_stopgrad_updates_per_s=mvdeepmdp_pixels_updates_per_s``: before the off-policy
@@ -20,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -36,6 +40,20 @@ def package_root_for(tree: Path, root: Path) -> Path:
     for name in PACKAGE_DIRS:
         (root / "peginsert" / name).symlink_to(tree / name, target_is_directory=True)
     return root
+
+
+def measurements_of(tree: Path) -> set[str]:
+    """The ``@measurement("key")`` names that ``tree``'s bench_learner.py registers."""
+    return set(re.findall(r'@measurement\("([a-z0-9_]+)"\)', (tree / "scripts" / "bench_learner.py").read_text()))
+
+
+def only_args(tree: Path, keys: list[str] | None) -> list[str]:
+    if keys is None:
+        return []
+    known = [k for k in keys if k in measurements_of(tree)]
+    if not known:
+        raise SystemExit(f"none of --keys {keys} is measured by {tree}/scripts/bench_learner.py")
+    return ["--only", *known]
 
 
 def run_bench(tree: Path, package_root: Path, bench_args: list[str]) -> dict:
@@ -66,6 +84,7 @@ def main(argv=None) -> dict:
     p.add_argument("--rounds", type=int, default=2, help="runs of each side, alternating")
     p.add_argument("--pair", action="append", default=[], metavar="NOW=BASE", help="key now = key at base")
     p.add_argument("--out", type=Path, default=None, help="write the JSON here")
+    p.add_argument("--keys", nargs="+", default=None, help="measurements to run (default: all)")
     p.add_argument("bench_args", nargs="*", help="arguments for bench_learner.py (after --)")
     args = p.parse_args(argv)
     if args.rounds < 1:
@@ -90,10 +109,12 @@ def main(argv=None) -> dict:
             sides = (("now", [], REPO, package_root_for(REPO, Path(tmp) / "pkg_now")),
                      ("base", [], tree, package_root_for(tree, Path(tmp) / "pkg_base")))
             now, base = sides[0][1], sides[1][1]
+            base_keys = None if args.keys is None else [pairs.get(k, k) for k in args.keys]
+            only = {"now": only_args(REPO, args.keys), "base": only_args(tree, base_keys)}
             for i in range(args.rounds):
                 for label, runs, where, pkg in sides:
                     print(f"# round {i + 1}/{args.rounds}: {label}", file=sys.stderr, flush=True)
-                    runs.append(run_bench(where, pkg, args.bench_args))
+                    runs.append(run_bench(where, pkg, [*args.bench_args, *only[label]]))
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=REPO, capture_output=True)
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()

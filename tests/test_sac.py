@@ -355,11 +355,13 @@ def test_bench_learner_vs_commit_times_both_trees_and_pairs_renamed_keys(tmp_pat
     spec = importlib.util.spec_from_file_location("bench_learner_vs_commit", path)
     vs = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(vs)
-    bench = "--updates 1 --warmup 1 --batch 8 --image-size 16 --channels cpu --specs synthetic --only"
-    keys = ["sac_state_updates_per_s", "mvdeepmdp_pixels_updates_per_s"]
+    bench = "--updates 1 --warmup 1 --batch 8 --image-size 16 --channels cpu --specs synthetic"
+    keys = ["sac_state_updates_per_s", "mvdeepmdp_pixels_updates_per_s", "no_such_key_updates_per_s"]
     out = tmp_path / "vs.json"
-    result = vs.main(["--base", "HEAD", "--rounds", "1", "--out", str(out),
-                      "--pair", "mvdeepmdp_pixels_updates_per_s=sac_state_updates_per_s", "--", *bench.split(), *keys])
+    result = vs.main(["--base", "HEAD", "--rounds", "1", "--out", str(out), "--keys", *keys,
+                      "--pair", "mvdeepmdp_pixels_updates_per_s=sac_state_updates_per_s", "--", *bench.split()])
+    assert set(result["keys"]) == set(result["now_runs"][0]) & set(keys) == set(keys[:2])  # only those asked for
+    assert set(result["base_runs"][0]) & vs.measurements_of(vs.REPO) == {"sac_state_updates_per_s"}
     assert json.loads(out.read_text())["keys"] == result["keys"]
     assert len(result["now_runs"]) == len(result["base_runs"]) == 1
     for key, row in result["keys"].items():
@@ -368,5 +370,5 @@ def test_bench_learner_vs_commit_times_both_trees_and_pairs_renamed_keys(tmp_pat
         assert row["ratio"] == round(row["now"] / row["base"], 3)
     assert result["keys"]["mvdeepmdp_pixels_updates_per_s"]["base_key"] == "sac_state_updates_per_s"
     with pytest.raises(SystemExit):
-        vs.main(["--base", "no-such-commit-0123", "--", "--only", "sac_state_updates_per_s"])
+        vs.main(["--base", "no-such-commit-0123", "--keys", "sac_state_updates_per_s"])
     assert "is not a commit" in capsys.readouterr().err
