@@ -331,7 +331,7 @@ class OffPolicyLoop:
         iterator = iter(self.collector)
         with tqdm(total=self.total_env_steps, initial=self.counters["env_steps"], desc="train",
                   disable=not self.progress, dynamic_ncols=True) as bar:
-            while True:
+            while self.counters["env_steps"] < self.total_env_steps and not self._episode_budget_reached():
                 try:
                     with self._waiting_on_actors():
                         data = next(iterator, None)

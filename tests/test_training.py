@@ -99,6 +99,17 @@ def test_resume_reproduces_the_next_updates_exactly(tmp_path):
     assert torch.equal(next_updates(resumed), expected)
 
 
+def test_resuming_a_finished_run_collects_and_updates_nothing(tmp_path):
+    """A sweep rerun on a finished seed resumes it only to evaluate: the policy it evaluates is the trained one."""
+    overrides = ("train.total_env_steps=300", "train.updates_per_batch=2")
+    original = _learner(tmp_path / "run", *overrides)
+    done = original.run()
+    resumed = _learner(tmp_path / "run", *overrides)
+    again = resumed.run(resume_from=original.checkpoint_path)
+    assert (again["env_steps"], again["updates"]) == (done["env_steps"], done["updates"]) == (300, 2 * 21)
+    assert torch.equal(_params(resumed), _params(original))
+
+
 def test_non_finite_loss_stops_the_run_naming_the_term_after_saving(tmp_path):
     loop = _learner(tmp_path, "train.total_env_steps=300")
     qnet_params = loop.updater.loss.qvalue_network_params
