@@ -5,7 +5,8 @@ choice all move absolute rates). This script checks the base commit out into a t
 its ``peginsert`` package importable from there (the package maps ``components``/``envs``/``pipelines`` of the
 repo root, see pyproject.toml), and runs the two ``bench_learner.py --json`` in alternation, ``--rounds``
 times each, so slow drift hits both alike. Per key it reports the median updates/s of each side and their
-ratio (``ratio`` > 1: faster now).
+ratio (``ratio`` > 1: faster now), and the median and range of the per-round ratios (each round's two runs
+ran back to back). On a shared host consecutive runs of the same code can differ by 2x: use several rounds.
 
     python scripts/bench_learner_vs_commit.py --base 789cc3c --rounds 2 --out results/benchmarks/x.json \\
         --keys sac_state_updates_per_s sac_pixels_updates_per_s -- --channels cpu --threads 1
@@ -74,7 +75,11 @@ def compare(now: list[dict], base: list[dict], pairs: dict[str, str]) -> dict[st
             continue
         a = statistics.median(r[key] for r in now)
         b = statistics.median(r[base_key] for r in base)
-        out[key] = {"now": round(a, 4), "base": round(b, 4), "base_key": base_key, "ratio": round(a / b, 3)}
+        # round i's now/base: the two ran back to back, so a slow minute of the host hits both
+        paired = sorted(x[key] / y[base_key] for x, y in zip(now, base))
+        out[key] = {"now": round(a, 4), "base": round(b, 4), "base_key": base_key, "ratio": round(a / b, 3),
+                    "paired_ratio_median": round(statistics.median(paired), 3),
+                    "paired_ratio_range": [round(paired[0], 3), round(paired[-1], 3)]}
     return out
 
 

@@ -368,6 +368,8 @@ def test_bench_learner_vs_commit_times_both_trees_and_pairs_renamed_keys(tmp_pat
         assert row["now"] == round(result["now_runs"][0][key], 4) > 0
         assert row["base"] == round(result["base_runs"][0][row["base_key"]], 4) > 0
         assert row["ratio"] == round(row["now"] / row["base"], 3)
+        paired = result["now_runs"][0][key] / result["base_runs"][0][row["base_key"]]
+        assert row["paired_ratio_median"] == round(paired, 3) and row["paired_ratio_range"] == [round(paired, 3)] * 2
     assert result["keys"]["mvdeepmdp_pixels_updates_per_s"]["base_key"] == "sac_state_updates_per_s"
     with pytest.raises(SystemExit):
         vs.main(["--base", "no-such-commit-0123", "--keys", "sac_state_updates_per_s"])
