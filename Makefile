@@ -239,9 +239,13 @@ results-chapter3: setup
 # CH4_SCENARIO_TRIALS trials per part/board: 20, not the thesis' 100, so one run's scenarios take ~20 min), then
 # its latents on parts 1-7 kept for Fig. 4.6 (scripts/dump_latents.py, 2 episodes per part), then (seed 0)
 # fine-tuned on its 2 worst Table 4.2 parts under 90 % zero-shot, up to 100 episodes each (Fig. 4.3, scripts/adapt.py).
-# The representation learners train at the chapter-4 disturbance of their presets (l_xy 5 mm / l_psi 15 deg,
-# §4.2.1); SAC is the chapter-3 sac_cpu run, as the thesis reuses its chapter-3 checkpoint (§4.3). Rerunning a
-# target skips every seed already under results/ and resumes the others (CH4_SEEDS picks seeds).
+# Every method trains under sac_cpu's protocol (CH4_SAC_PROTOCOL: the chapter-3 disturbance l_xy 2 mm / l_psi 3 deg
+# and 3 updates per 10-step rollout), not at the chapter-4 disturbance of the presets (5 mm / 15 deg, §4.2.1): on
+# 2 CPU cores and 20k env steps the thesis' protocol trained DrQ to 13 % and MVDeepMDP to 17 % on TC1, SAC's
+# protocol DrQ and MVDeepMDP further and SAC to 100 % (the probes' table of results/chapter4/report.md). SAC is the
+# chapter-3 sac_cpu run, as the thesis reuses its chapter-3 checkpoint (§4.3). The buffer goes into the checkpoints,
+# so a run resumes across sessions. Rerunning a target skips every seed already under results/ and resumes the
+# others (CH4_SEEDS picks seeds).
 CH4_SEEDS ?= 0 1 2
 CH4_JOBS ?= 1
 CH4_SCENARIO_TRIALS ?= 20
@@ -252,20 +256,32 @@ CH4_EVAL_TRIALS ?= 30
 # of up to 100 steps) and the figure is a curve, not a ranking.
 CH4_ADAPT_SEEDS ?= 0
 CH4_METHODS := sac drq svea pad deepmdp dbc
-ch4_experiment = $(EXPERIMENT) $(1) --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) \
+ch4_any_protocol = $(EXPERIMENT) $(1) --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) \
 	--scenarios robustness transferability cross_domain latents adaptation --adaptation-seeds $(CH4_ADAPT_SEEDS) \
 	--scenario-trials $(CH4_SCENARIO_TRIALS) \
 	-- $(2) uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS)
+ch4_experiment = $(call ch4_any_protocol,$(1),$(2) $(CH4_SAC_PROTOCOL) train.save_buffer=true)
 .PHONY: results-ch4-train results-chapter4 $(CH4_METHODS:%=results-ch4-%)
 results-ch4-sac: setup
 	$(call ch4_experiment,sac_cpu_realistic_ch4,pipeline=sac_cpu)
 $(filter-out results-ch4-sac,$(CH4_METHODS:%=results-ch4-%)): results-ch4-%: setup
-	$(call ch4_experiment,$*_cpu_realistic,pipeline=$*_cpu)
-# MVDeepMDP in chapter 4: gPoE with the two changes that make it learn in this cell (issue 9: the ELBO as written
-# does not): KL balancing 0.95 and the next-step gPoE weights held constant in the joint KL.
+	$(call ch4_experiment,$*_cpu_realistic_l2mm_3updates,pipeline=$*_cpu)
+# MVDeepMDP in chapter 4: gPoE with the two changes that make it learn in the thesis cell (issue 9: the ELBO as
+# written does not): KL balancing 0.95 and the next-step gPoE weights held constant in the joint KL.
 MVDEEPMDP_CH4 ?= pipeline=mvdeepmdp_cpu loss.kl_balance=0.95 loss.detach_next_fusion_weights=true
+# ... and, in `realistic` under SAC's protocol, the KL at its per-dimension scale (beta 1/128: 57 % on TC1 against
+# 17 % at beta 1, one seed each; issue 10's probes).
+MVDEEPMDP_CH4_REALISTIC ?= $(MVDEEPMDP_CH4) loss.beta=$(KL_PER_DIM_BETA)
 results-ch4-mvdeepmdp: setup
-	$(call ch4_experiment,mvdeepmdp_cpu_realistic,$(MVDEEPMDP_CH4) fusion=gpoe)
+	$(call ch4_experiment,mvdeepmdp_beta_perdim_realistic_l2mm_3updates,$(MVDEEPMDP_CH4_REALISTIC) fusion=gpoe)
+# The first chapter-4 runs, at the thesis' protocol (the presets' 5 mm / 15 deg and updates per rollout; MVDeepMDP
+# at beta 1): `results/<method>_cpu_realistic/`, kept in the report's probes' table.
+CH4_THESIS_PROTOCOL_RUNS := $(patsubst %,results-ch4-%-thesis-protocol,$(filter-out sac,$(CH4_METHODS)))
+.PHONY: $(CH4_THESIS_PROTOCOL_RUNS) results-ch4-mvdeepmdp-thesis-protocol
+$(CH4_THESIS_PROTOCOL_RUNS): results-ch4-%-thesis-protocol: setup
+	$(call ch4_any_protocol,$*_cpu_realistic,pipeline=$*_cpu)
+results-ch4-mvdeepmdp-thesis-protocol: setup
+	$(call ch4_any_protocol,mvdeepmdp_cpu_realistic,$(MVDEEPMDP_CH4) fusion=gpoe)
 # Probe of the 20k-step shortfall (issue 10): MVDeepMDP as results-ch4-mvdeepmdp but trained at the chapter-3
 # disturbance (l_xy 2 mm / l_psi 3 deg), the protocol under which sac_cpu reached 100 % rolling success by 17k steps
 # in `realistic`; evaluated on the 7 test cases and zero-shot on Table 4.2.
@@ -317,17 +333,9 @@ results-ch4-sac-protocol-stopgrad-probe: setup
 	$(EXPERIMENT) mvdeepmdp_stopgrad_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- \
 		pipeline=mvdeepmdp_cpu fusion=gpoe ablation=stop_gradient uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) \
 		$(CH4_SAC_PROTOCOL)
-# sac_cpu's protocol (2 mm / 3 deg, 3 updates per rollout, not the presets' 5 mm / 15 deg and 2) for each
-# representation learner, its recipe otherwise unchanged: whether a chapter-4 shortfall is the protocol. DrQ: an
-# augmentation method; DeepMDP: a deterministic latent (sac_cpu's encoder plus a projection layer) with latent
-# transition and reward models, which beside the MVDeepMDP probes separates the stochastic fused latent from the
-# latent-model objective. The buffer goes into the checkpoints (~1 GB at 20k frames): at 1.4-2.4x the cost of a
-# sac_cpu update a run spans sessions and resumes.
-CH4_PROTOCOL_PROBES := $(patsubst %,results-ch4-%-sac-protocol-probe,$(filter-out sac,$(CH4_METHODS)))
-.PHONY: $(CH4_PROTOCOL_PROBES)
-$(CH4_PROTOCOL_PROBES): results-ch4-%-sac-protocol-probe: setup
-	$(EXPERIMENT) $*_cpu_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=$*_cpu \
-		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) train.save_buffer=true
+# The protocol probes of earlier sessions (`<method>_cpu_realistic_l2mm_3updates`, trained and evaluated on the 7
+# test cases only) are seeds of the chapter-4 runs above: rerunning `make results-ch4-<method>` adds their
+# scenarios while their checkpoints are in outputs/ (and retrains them where outputs/ is gone).
 # Is DeepMDP's latent-model objective what keeps its cameras out? The same run without the transition term (the
 # reward term alone still trains the projection); the buffer goes into the checkpoints, so a resume continues the run.
 .PHONY: results-ch4-deepmdp-no-transition-probe
@@ -341,39 +349,36 @@ results-ch4-deepmdp-detached-target-probe: setup
 	$(EXPERIMENT) deepmdp_detachnext_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- \
 		pipeline=deepmdp_cpu uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.detach_next_latent=true train.save_buffer=true
 # DeepMDP learns under that protocol once its transition term is gone: is MVDeepMDP's KL to the transition prior
-# the same block? Probe (6) with the KL 128x lighter (beta 1/128, its per-dimension mean), nothing else changed.
-.PHONY: results-ch4-sac-protocol-beta-probe
-results-ch4-sac-protocol-beta-probe: setup
-	$(EXPERIMENT) mvdeepmdp_beta_perdim_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- \
-		$(MVDEEPMDP_CH4) fusion=gpoe loss.beta=$(KL_PER_DIM_BETA) uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) \
-		$(CH4_SAC_PROTOCOL) train.save_buffer=true
+# the same block? Probe (6) with the KL 128x lighter (beta 1/128, its per-dimension mean), nothing else changed:
+# that run is seed 0 of `make results-ch4-mvdeepmdp` now.
 # Figs. 4.5 / 4.7 / 4.8: MVDeepMDP variants (the gPoE / none / independent member is results-ch4-mvdeepmdp),
 # each evaluated zero-shot on Table 4.2 (transferability); 3 seeds for the fusions, CH4_VARIANT_SEEDS (2) else.
 CH4_VARIANT_SEEDS ?= 0 1
 ch4_variant = $(EXPERIMENT) $(1) --seeds $(2) --jobs $(CH4_JOBS) --scenarios transferability $(4) \
-	--scenario-trials $(CH4_SCENARIO_TRIALS) -- $(MVDEEPMDP_CH4) $(3) uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS)
+	--scenario-trials $(CH4_SCENARIO_TRIALS) -- $(MVDEEPMDP_CH4_REALISTIC) $(3) uncertainty=realistic \
+	eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) train.save_buffer=true
 .PHONY: results-ch4-mvdeepmdp results-ch4-fusion results-ch4-ablation results-ch4-state-processing results-ch4-figures
 results-ch4-fusion: setup
-	for f in poe moe naive; do $(call ch4_variant,mvdeepmdp_$${f}_realistic,$(CH4_SEEDS),fusion=$$f,latents) || exit 1; done
+	for f in poe moe naive; do $(call ch4_variant,mvdeepmdp_$${f}_realistic_ch4,$(CH4_SEEDS),fusion=$$f,latents) || exit 1; done
 results-ch4-ablation: setup
 	for a in no_reward no_views no_joint_gpoe; do \
-		$(call ch4_variant,mvdeepmdp_$${a}_realistic,$(CH4_VARIANT_SEEDS),ablation=$$a) || exit 1; done
+		$(call ch4_variant,mvdeepmdp_$${a}_realistic_ch4,$(CH4_VARIANT_SEEDS),ablation=$$a) || exit 1; done
 results-ch4-state-processing: setup
 	for p in concat symlog; do \
-		$(call ch4_variant,mvdeepmdp_$${p}_realistic,$(CH4_VARIANT_SEEDS),state_processing=$$p) || exit 1; done
+		$(call ch4_variant,mvdeepmdp_$${p}_realistic_ch4,$(CH4_VARIANT_SEEDS),state_processing=$$p) || exit 1; done
 # The figures from the committed results (Figs. 4.5/4.7/4.8 curves: rolling training success; bars: Table 4.2
 # zero-shot; Fig. 4.6: t-SNE + part silhouette of the fusions' and DeepMDP's latents, one panel per seed).
-FIG4_6_LATENTS = $(wildcard $(foreach r,mvdeepmdp_cpu_realistic mvdeepmdp_poe_realistic mvdeepmdp_moe_realistic \
-	mvdeepmdp_naive_realistic deepmdp_cpu_realistic,results/$(r)/seed*/latents/latents_*.npz))
+FIG4_6_LATENTS = $(wildcard $(foreach r,mvdeepmdp_beta_perdim_realistic_l2mm_3updates mvdeepmdp_poe_realistic_ch4 \
+	mvdeepmdp_moe_realistic_ch4 mvdeepmdp_naive_realistic_ch4 deepmdp_cpu_realistic_l2mm_3updates,results/$(r)/seed*/latents/latents_*.npz))
 results-ch4-figures: setup
-	$(PY) scripts/fusion_report.py results/mvdeepmdp_cpu_realistic results/mvdeepmdp_poe_realistic \
-		results/mvdeepmdp_moe_realistic results/mvdeepmdp_naive_realistic --group-by fusion \
+	$(PY) scripts/fusion_report.py results/mvdeepmdp_beta_perdim_realistic_l2mm_3updates results/mvdeepmdp_poe_realistic_ch4 \
+		results/mvdeepmdp_moe_realistic_ch4 results/mvdeepmdp_naive_realistic_ch4 --group-by fusion \
 		--max-env-steps 20000 --out results/chapter4/fig4_5
-	$(PY) scripts/fusion_report.py results/mvdeepmdp_cpu_realistic results/mvdeepmdp_no_reward_realistic \
-		results/mvdeepmdp_no_views_realistic results/mvdeepmdp_no_joint_gpoe_realistic --group-by ablation \
+	$(PY) scripts/fusion_report.py results/mvdeepmdp_beta_perdim_realistic_l2mm_3updates results/mvdeepmdp_no_reward_realistic_ch4 \
+		results/mvdeepmdp_no_views_realistic_ch4 results/mvdeepmdp_no_joint_gpoe_realistic_ch4 --group-by ablation \
 		--max-env-steps 20000 --out results/chapter4/fig4_7
-	$(PY) scripts/fusion_report.py results/mvdeepmdp_cpu_realistic results/mvdeepmdp_concat_realistic \
-		results/mvdeepmdp_symlog_realistic --group-by state_processing --max-env-steps 20000 \
+	$(PY) scripts/fusion_report.py results/mvdeepmdp_beta_perdim_realistic_l2mm_3updates results/mvdeepmdp_concat_realistic_ch4 \
+		results/mvdeepmdp_symlog_realistic_ch4 --group-by state_processing --max-env-steps 20000 \
 		--out results/chapter4/fig4_8
 	if [ -n "$(FIG4_6_LATENTS)" ]; then $(PY) scripts/dump_latents.py $(FIG4_6_LATENTS) --out results/chapter4/fig4_6; fi
 results-ch4-train: $(CH4_METHODS:%=results-ch4-%) results-ch4-mvdeepmdp

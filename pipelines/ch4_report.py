@@ -34,11 +34,12 @@ from peginsert.pipelines.transfer import SCENARIOS, THESIS_TABLES
 __all__ = ["BUDGET_RUNS", "EXPERIMENTS", "TIERS", "load_adaptation", "load_histories", "load_method_runs",
            "load_separation", "ranking_verdicts", "scenario_table", "success_at_updates", "write_report"]
 
-#: thesis label -> results folder of its chapter-4 experiment (made by `make results-ch4-<label lowercased>`)
+#: thesis label -> results folder of its chapter-4 experiment (made by `make results-ch4-<label lowercased>`:
+#: every method under sac_cpu's protocol, 2 mm / 3 deg and 3 updates per rollout)
 EXPERIMENTS: dict[str, str] = {
-    "SAC": "sac_cpu_realistic_ch4", "DrQ": "drq_cpu_realistic", "SVEA": "svea_cpu_realistic",
-    "PAD": "pad_cpu_realistic", "DeepMDP": "deepmdp_cpu_realistic", "DBC": "dbc_cpu_realistic",
-    "MVDeepMDP": "mvdeepmdp_cpu_realistic",
+    "SAC": "sac_cpu_realistic_ch4", **{m: f"{m.lower()}_cpu_realistic_l2mm_3updates"
+                                       for m in ("DrQ", "SVEA", "PAD", "DeepMDP", "DBC")},
+    "MVDeepMDP": "mvdeepmdp_beta_perdim_realistic_l2mm_3updates",
 }
 #: the thesis' ranking on transfer (§4.3): each tier above the next; the first relation is ">="
 TIERS: tuple[tuple[str, ...], ...] = (("MVDeepMDP",), ("SVEA", "DBC"), ("DeepMDP", "PAD"), ("SAC", "DrQ"))
@@ -246,18 +247,14 @@ BUDGET_RUNS: dict[str, str] = {
     "MVDeepMDP, trained at 2 mm / 3 deg": "mvdeepmdp_cpu_realistic_l2mm_3deg",
     "MVDeepMDP, 3 updates per rollout": "mvdeepmdp_cpu_realistic_3updates",
     "MVDeepMDP, keypoint temperature 0.1": "mvdeepmdp_cpu_realistic_kp01",
-    "MVDeepMDP, SAC's protocol (2 mm / 3 deg, 3 updates)": "mvdeepmdp_cpu_realistic_l2mm_3updates",
-    "MVDeepMDP naive mean, SAC's protocol": "mvdeepmdp_naive_realistic_l2mm_3updates",
-    "MVDeepMDP, SAC's protocol, SAC on the fused mean": "mvdeepmdp_mean_realistic_l2mm_3updates",
+    "MVDeepMDP, SAC's protocol, beta 1": "mvdeepmdp_cpu_realistic_l2mm_3updates",
+    "MVDeepMDP naive mean, SAC's protocol, beta 1": "mvdeepmdp_naive_realistic_l2mm_3updates",
+    "MVDeepMDP, SAC's protocol, beta 1, SAC on the fused mean": "mvdeepmdp_mean_realistic_l2mm_3updates",
     "MVDeepMDP, SAC's protocol, stop-gradient ELBO": "mvdeepmdp_stopgrad_realistic_l2mm_3updates",
-    "DrQ, SAC's protocol (2 mm / 3 deg, 3 updates)": "drq_cpu_realistic_l2mm_3updates",
-    "SVEA, SAC's protocol (2 mm / 3 deg, 3 updates)": "svea_cpu_realistic_l2mm_3updates",
-    "PAD, SAC's protocol (2 mm / 3 deg, 3 updates)": "pad_cpu_realistic_l2mm_3updates",
-    "DeepMDP, SAC's protocol (2 mm / 3 deg, 3 updates)": "deepmdp_cpu_realistic_l2mm_3updates",
-    "DBC, SAC's protocol (2 mm / 3 deg, 3 updates)": "dbc_cpu_realistic_l2mm_3updates",
+    "DrQ, thesis' protocol (5 mm / 15 deg, 2 updates)": "drq_cpu_realistic",
+    "MVDeepMDP, thesis' protocol (5 mm / 15 deg, 1 update, beta 1)": "mvdeepmdp_cpu_realistic",
     "DeepMDP, SAC's protocol, no transition term": "deepmdp_notransition_realistic_l2mm_3updates",
     "DeepMDP, SAC's protocol, fixed transition target": "deepmdp_detachnext_realistic_l2mm_3updates",
-    "MVDeepMDP, SAC's protocol, beta 1/128": "mvdeepmdp_beta_perdim_realistic_l2mm_3updates",
 }
 #: learner updates at which the budget table reads each run's rolling training success
 BUDGET_UPDATES = (1000, 2000, 4000, 6000)
