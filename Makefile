@@ -342,6 +342,13 @@ results-ch4-sac-protocol-stopgrad-probe: setup
 results-ch4-deepmdp-no-transition-probe: setup
 	$(EXPERIMENT) deepmdp_notransition_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- \
 		pipeline=deepmdp_cpu uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.transition_coef=0.0 train.save_buffer=true
+# DrQ under SAC's protocol stays at 17 % on TC1 where sac_cpu (the same networks without augmentation) reaches 100 %.
+# Its 4 px shift is larger than the whole image signal of the hidden placement error (+-2 mm moves the board 3.1 px
+# at 64 px, results/camera_resolution/): only part-to-board offsets survive the shift. The same run with a 1 px shift.
+.PHONY: results-ch4-drq-shift1-probe
+results-ch4-drq-shift1-probe: setup
+	$(EXPERIMENT) drq_shift1_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=drq_cpu \
+		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.pad_at_64=1 train.save_buffer=true
 # DeepMDP with its transition term kept but measured against a fixed target, sg(phi(s')), as the DeepMDP baseline of
 # DBC's code: whether the term blocks learning by shrinking its own target (a collapsing latent) or by what it asks.
 .PHONY: results-ch4-deepmdp-detached-target-probe
