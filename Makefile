@@ -264,8 +264,18 @@ ch4_experiment = $(call ch4_any_protocol,$(1),$(2) $(CH4_SAC_PROTOCOL) train.sav
 .PHONY: results-ch4-train results-chapter4 $(CH4_METHODS:%=results-ch4-%)
 results-ch4-sac: setup
 	$(call ch4_experiment,sac_cpu_realistic_ch4,pipeline=sac_cpu)
-$(filter-out results-ch4-sac,$(CH4_METHODS:%=results-ch4-%)): results-ch4-%: setup
+$(filter-out results-ch4-sac results-ch4-deepmdp,$(CH4_METHODS:%=results-ch4-%)): results-ch4-%: setup
 	$(call ch4_experiment,$*_cpu_realistic_l2mm_3updates,pipeline=$*_cpu)
+# DeepMDP in chapter 4: its transition term against a fixed target, sg(phi(s')), as the DeepMDP baseline of DBC's
+# code (`next_h.detach()`): with the gradient through phi(s') as the paper writes it, DeepMDP reached 3 % on TC1 in
+# `realistic`, with the fixed target 100 % (one seed each; the report's probes, `results-ch4-deepmdp-paper-form`).
+results-ch4-deepmdp: setup
+	$(call ch4_experiment,deepmdp_detachnext_realistic_l2mm_3updates,pipeline=deepmdp_cpu loss.detach_next_latent=true)
+# DeepMDP as the paper writes it (gradient through both phi(s) and phi(s')), under the chapter-4 protocol: a probe.
+.PHONY: results-ch4-deepmdp-paper-form
+results-ch4-deepmdp-paper-form: setup
+	$(EXPERIMENT) deepmdp_cpu_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=deepmdp_cpu \
+		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) train.save_buffer=true
 # MVDeepMDP in chapter 4: gPoE with the two changes that make it learn in the thesis cell (issue 9: the ELBO as
 # written does not): KL balancing 0.95 and the next-step gPoE weights held constant in the joint KL.
 MVDEEPMDP_CH4 ?= pipeline=mvdeepmdp_cpu loss.kl_balance=0.95 loss.detach_next_fusion_weights=true
@@ -349,12 +359,8 @@ results-ch4-deepmdp-no-transition-probe: setup
 results-ch4-drq-shift1-probe: setup
 	$(EXPERIMENT) drq_shift1_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=drq_cpu \
 		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.pad_at_64=1 train.save_buffer=true
-# DeepMDP with its transition term kept but measured against a fixed target, sg(phi(s')), as the DeepMDP baseline of
-# DBC's code: whether the term blocks learning by shrinking its own target (a collapsing latent) or by what it asks.
-.PHONY: results-ch4-deepmdp-detached-target-probe
-results-ch4-deepmdp-detached-target-probe: setup
-	$(EXPERIMENT) deepmdp_detachnext_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- \
-		pipeline=deepmdp_cpu uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.detach_next_latent=true train.save_buffer=true
+# DeepMDP with its transition term kept but measured against a fixed target, sg(phi(s')) (whether the term blocks
+# learning by shrinking its own target or by what it asks): that run is seed 0 of `make results-ch4-deepmdp` now.
 # DeepMDP learns under that protocol once its transition term is gone: is MVDeepMDP's KL to the transition prior
 # the same block? Probe (6) with the KL 128x lighter (beta 1/128, its per-dimension mean), nothing else changed:
 # that run is seed 0 of `make results-ch4-mvdeepmdp` now.
@@ -376,7 +382,7 @@ results-ch4-state-processing: setup
 # The figures from the committed results (Figs. 4.5/4.7/4.8 curves: rolling training success; bars: Table 4.2
 # zero-shot; Fig. 4.6: t-SNE + part silhouette of the fusions' and DeepMDP's latents, one panel per seed).
 FIG4_6_LATENTS = $(wildcard $(foreach r,mvdeepmdp_beta_perdim_realistic_l2mm_3updates mvdeepmdp_poe_realistic_ch4 \
-	mvdeepmdp_moe_realistic_ch4 mvdeepmdp_naive_realistic_ch4 deepmdp_cpu_realistic_l2mm_3updates,results/$(r)/seed*/latents/latents_*.npz))
+	mvdeepmdp_moe_realistic_ch4 mvdeepmdp_naive_realistic_ch4 deepmdp_detachnext_realistic_l2mm_3updates,results/$(r)/seed*/latents/latents_*.npz))
 results-ch4-figures: setup
 	$(PY) scripts/fusion_report.py results/mvdeepmdp_beta_perdim_realistic_l2mm_3updates results/mvdeepmdp_poe_realistic_ch4 \
 		results/mvdeepmdp_moe_realistic_ch4 results/mvdeepmdp_naive_realistic_ch4 --group-by fusion \

@@ -37,8 +37,8 @@ __all__ = ["BUDGET_RUNS", "EXPERIMENTS", "TIERS", "load_adaptation", "load_histo
 #: thesis label -> results folder of its chapter-4 experiment (made by `make results-ch4-<label lowercased>`:
 #: every method under sac_cpu's protocol, 2 mm / 3 deg and 3 updates per rollout)
 EXPERIMENTS: dict[str, str] = {
-    "SAC": "sac_cpu_realistic_ch4", **{m: f"{m.lower()}_cpu_realistic_l2mm_3updates"
-                                       for m in ("DrQ", "SVEA", "PAD", "DeepMDP", "DBC")},
+    "SAC": "sac_cpu_realistic_ch4", **{m: f"{m.lower()}_cpu_realistic_l2mm_3updates" for m in ("DrQ", "SVEA", "PAD")},
+    "DeepMDP": "deepmdp_detachnext_realistic_l2mm_3updates", "DBC": "dbc_cpu_realistic_l2mm_3updates",
     "MVDeepMDP": "mvdeepmdp_beta_perdim_realistic_l2mm_3updates",
 }
 #: the thesis' ranking on transfer (§4.3): each tier above the next; the first relation is ">="
@@ -255,7 +255,7 @@ BUDGET_RUNS: dict[str, str] = {
     "DrQ, SAC's protocol, 1 px shift": "drq_shift1_realistic_l2mm_3updates",
     "MVDeepMDP, thesis' protocol (5 mm / 15 deg, 1 update, beta 1)": "mvdeepmdp_cpu_realistic",
     "DeepMDP, SAC's protocol, no transition term": "deepmdp_notransition_realistic_l2mm_3updates",
-    "DeepMDP, SAC's protocol, fixed transition target": "deepmdp_detachnext_realistic_l2mm_3updates",
+    "DeepMDP as the paper writes it (gradient through phi(s')), SAC's protocol": "deepmdp_cpu_realistic_l2mm_3updates",
 }
 #: learner updates at which the budget table reads each run's rolling training success
 BUDGET_UPDATES = (1000, 2000, 4000, 6000)
