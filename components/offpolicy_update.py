@@ -177,9 +177,10 @@ class OffPolicyUpdater:
         if self._critic_moves_representation and not self.critic_trains_representation:
             raise ValueError("critic_trains_representation=False, but the critic optimizer holds "
                              "representation parameters")
-        owned = [{id(p) for p in [*_params(o.optimizer), *o.loss.parameters()]} for o in self.objectives[:1]]
-        self.one_backward = bool(one_backward) and bool(owned) and not self._critic_moves_representation and \
-            not owned[0] & {id(p) for p in _params(critic_optimizer)}  # else its gradient would reach the critic
+        first = self.objectives[0] if self.objectives else None  # its gradient must not reach the critic
+        shares = first is not None and bool({id(p) for p in [*_params(first.optimizer), *first.loss.parameters()]}
+                                            & {id(p) for p in _params(critic_optimizer)})
+        self.one_backward = bool(one_backward) and not (first is None or self._critic_moves_representation or shares)
 
     # ---------------------------------------------------------------------------- optimizers
     @property
@@ -282,13 +283,12 @@ class OffPolicyUpdater:
         # 1.-2. represent, critic (line 12)
         sampled, td, loss_q, td_error = self._critic_loss(sampled)
         self._check_finite({"loss_qvalue": loss_q}, n, applied)
+        # one_backward: the critic's backward carries the first objective's loss too (its gradient lands on the
+        # objective's parameters only); else the critic's gradient on them waits for the objective's step
         first = self._objective_terms(self.objectives[0], td, n, applied) if self.one_backward else None
-        if first is not None:  # one backward for the critic's step and the first objective's
-            (loss_q + sum(first[1].values())).backward()
-        # else the critic's gradient on representation parameters owned by an objective waits for that step
         keep_graph = bool(self.objectives) and not self._critic_moves_representation and first is None
-        self._step("critic", self.critic_optimizer, None if first else loss_q, n, stats, applied,
-                   retain_graph=keep_graph)
+        self._step("critic", self.critic_optimizer, loss_q if first is None else loss_q + sum(first[1].values()),
+                   n, stats, applied, retain_graph=keep_graph)
         stats["loss_qvalue"] = float(loss_q.detach())
 
         # 3. model objectives (line 13), each on the representation as the previous steps left it; an
