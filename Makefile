@@ -343,9 +343,11 @@ results-ch4-sac-protocol-stopgrad-probe: setup
 	$(EXPERIMENT) mvdeepmdp_stopgrad_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- \
 		pipeline=mvdeepmdp_cpu fusion=gpoe ablation=stop_gradient uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) \
 		$(CH4_SAC_PROTOCOL)
-# The protocol probes of earlier sessions (`<method>_cpu_realistic_l2mm_3updates`, trained and evaluated on the 7
-# test cases only) are seeds of the chapter-4 runs above: rerunning `make results-ch4-<method>` adds their
-# scenarios while their checkpoints are in outputs/ (and retrains them where outputs/ is gone).
+# The protocol probes of earlier sessions, trained and evaluated on the 7 test cases only, are seed 0 of the
+# chapter-4 runs above (`<method>_cpu_realistic_l2mm_3updates`; DeepMDP with its transition term against a fixed
+# target, `deepmdp_detachnext_...`; MVDeepMDP probe (6) at beta 1/128, `mvdeepmdp_beta_perdim_...`): rerunning
+# `make results-ch4-<method>` adds their scenarios while their checkpoints are in outputs/ (and retrains them
+# where outputs/ is gone).
 # Is DeepMDP's latent-model objective what keeps its cameras out? The same run without the transition term (the
 # reward term alone still trains the projection); the buffer goes into the checkpoints, so a resume continues the run.
 .PHONY: results-ch4-deepmdp-no-transition-probe
@@ -359,11 +361,6 @@ results-ch4-deepmdp-no-transition-probe: setup
 results-ch4-drq-shift1-probe: setup
 	$(EXPERIMENT) drq_shift1_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=drq_cpu \
 		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.pad_at_64=1 train.save_buffer=true
-# DeepMDP with its transition term kept but measured against a fixed target, sg(phi(s')) (whether the term blocks
-# learning by shrinking its own target or by what it asks): that run is seed 0 of `make results-ch4-deepmdp` now.
-# DeepMDP learns under that protocol once its transition term is gone: is MVDeepMDP's KL to the transition prior
-# the same block? Probe (6) with the KL 128x lighter (beta 1/128, its per-dimension mean), nothing else changed:
-# that run is seed 0 of `make results-ch4-mvdeepmdp` now.
 # Figs. 4.5 / 4.7 / 4.8: MVDeepMDP variants (the gPoE / none / independent member is results-ch4-mvdeepmdp),
 # each evaluated zero-shot on Table 4.2 (transferability); 3 seeds for the fusions, CH4_VARIANT_SEEDS (2) else.
 CH4_VARIANT_SEEDS ?= 0 1

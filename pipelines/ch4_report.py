@@ -37,7 +37,8 @@ __all__ = ["BUDGET_RUNS", "EXPERIMENTS", "TIERS", "load_adaptation", "load_histo
 #: thesis label -> results folder of its chapter-4 experiment (made by `make results-ch4-<label lowercased>`:
 #: every method under sac_cpu's protocol, 2 mm / 3 deg and 3 updates per rollout)
 EXPERIMENTS: dict[str, str] = {
-    "SAC": "sac_cpu_realistic_ch4", **{m: f"{m.lower()}_cpu_realistic_l2mm_3updates" for m in ("DrQ", "SVEA", "PAD")},
+    "SAC": "sac_cpu_realistic_ch4", "DrQ": "drq_cpu_realistic_l2mm_3updates",
+    "SVEA": "svea_cpu_realistic_l2mm_3updates", "PAD": "pad_cpu_realistic_l2mm_3updates",
     "DeepMDP": "deepmdp_detachnext_realistic_l2mm_3updates", "DBC": "dbc_cpu_realistic_l2mm_3updates",
     "MVDeepMDP": "mvdeepmdp_beta_perdim_realistic_l2mm_3updates",
 }

@@ -111,15 +111,14 @@ def main(argv=None) -> dict:
         subprocess.run(["git", "worktree", "add", "--detach", str(tree), base_commit], cwd=REPO, check=True,
                        capture_output=True)
         try:
-            sides = (("now", [], REPO, package_root_for(REPO, Path(tmp) / "pkg_now")),
-                     ("base", [], tree, package_root_for(tree, Path(tmp) / "pkg_base")))
-            now, base = sides[0][1], sides[1][1]
             base_keys = None if args.keys is None else [pairs.get(k, k) for k in args.keys]
-            only = {"now": only_args(REPO, args.keys), "base": only_args(tree, base_keys)}
+            sides = {"now": (REPO, package_root_for(REPO, Path(tmp) / "pkg_now"), only_args(REPO, args.keys)),
+                     "base": (tree, package_root_for(tree, Path(tmp) / "pkg_base"), only_args(tree, base_keys))}
+            runs: dict[str, list[dict]] = {label: [] for label in sides}
             for i in range(args.rounds):
-                for label, runs, where, pkg in sides:
+                for label, (where, pkg, only) in sides.items():
                     print(f"# round {i + 1}/{args.rounds}: {label}", file=sys.stderr, flush=True)
-                    runs.append(run_bench(where, pkg, [*args.bench_args, *only[label]]))
+                    runs[label].append(run_bench(where, pkg, [*args.bench_args, *only]))
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=REPO, capture_output=True)
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
@@ -128,7 +127,7 @@ def main(argv=None) -> dict:
     result = {"head": head, "head_has_uncommitted_changes": dirty, "base": base_commit, "rounds": args.rounds,
               "loadavg_1min_before_after": [round(load_before[0], 2), round(os.getloadavg()[0], 2)],
               "bench_args": args.bench_args,
-              "keys": compare(now, base, pairs), "now_runs": now, "base_runs": base}
+              "keys": compare(runs["now"], runs["base"], pairs), "now_runs": runs["now"], "base_runs": runs["base"]}
     text = json.dumps(result, indent=1)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
