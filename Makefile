@@ -169,7 +169,9 @@ results-perception-probe-frozen: setup
 	$(PY) scripts/perception_probe.py --variants --frozen $(PROBE_RUNS) --spread-temperatures 1 0.3 0.1 0.03 \
 		--eval-at 100 250 500 1000 1500 --threads 1 --out results/perception_probe_frozen --resume --no-progress
 # The same frames through trained MVDeepMDP runs' Gaussian encoders: per modality, the spread of the posterior mean
-# over the frames against the posterior std that a sample of z_joint adds (posterior_snr.csv). Checkpoints under outputs/.
+# over the frames against the posterior std that a sample of z_joint adds (posterior_snr.csv). Checkpoints under outputs/;
+# --resume keeps the rows of runs not named: `make results-posterior-snr SNR_RUNS=<run dir> SNR_THESIS_RUNS=<run dir>`
+# adds one run while the others' checkpoints are gone.
 SNR_RUNS ?= outputs/experiments/mvdeepmdp_cpu_realistic/seed0 outputs/experiments/mvdeepmdp_cpu_realistic_l2mm_3updates/seed0 \
 	outputs/experiments/mvdeepmdp_naive_realistic_l2mm_3updates/seed0 \
 	outputs/experiments/mvdeepmdp_stopgrad_realistic_l2mm_3updates/seed0 \
@@ -179,8 +181,8 @@ SNR_THESIS_RUNS ?= outputs/experiments/mvdeepmdp_gpoe_klbalance_fixedweights_the
 	outputs/experiments/mvdeepmdp_cpu_realistic_l2mm_3updates/seed0
 results-posterior-snr: setup
 	$(PY) scripts/perception_probe.py --variants --posterior-snr $(SNR_RUNS) --threads 1 --out results/posterior_snr \
-		--no-progress
-	$(PY) scripts/perception_probe.py --variants --posterior-snr $(SNR_THESIS_RUNS) --threads 1 \
+		--resume --no-progress
+	$(PY) scripts/perception_probe.py --variants --posterior-snr $(SNR_THESIS_RUNS) --threads 1 --resume \
 		--frames outputs/perception_probe/frames_thesis.npz --out results/posterior_snr_thesis --no-progress -- uncertainty=thesis
 # Sensor occlusion (scripts/occlusion_eval.py): trained ch4 runs (checkpoints under outputs/) on their training case,
 # TC1, with the cameras, the wrench, both, or the pose held at a reference episode's reset reading, or the cameras

@@ -375,21 +375,36 @@ def kept_rows(out_dir: Path, settings: Mapping[str, Any], eval_at: Sequence[int]
     csv_path, summary_path = out_dir / "probe.csv", out_dir / "summary.json"
     if not (csv_path.exists() and summary_path.exists()):
         return [], {}
-    saved = json.loads(summary_path.read_text())
-    settings = json.loads(json.dumps(dict(settings)))  # tuples as lists, as summary.json holds them
-    differ = [k for k in RESUME_SETTINGS if saved.get(k) != settings[k]]
-    with csv_path.open(newline="") as f:
-        rows = [{k: _parse(v) for k, v in row.items() if v != ""} for row in csv.DictReader(f)]
+    rows, saved = _read_resumable(csv_path, summary_path, settings)
     measured = {}
     for row in rows:
         measured.setdefault(row["variant"], []).append(row["updates"])
     if any(updates != sorted(eval_at) for updates in measured.values()):
-        differ.append("eval_at")
+        raise ValueError(f"cannot resume {csv_path}: its ['eval_at'] differ from this call's "
+                         f"(eval_at={sorted(eval_at)!r}); delete it or call without resume")
+    return rows, saved
+
+
+def kept_snr_rows(out_dir: Path, settings: Mapping[str, Any], runs: Sequence[str]) -> tuple[list[dict], dict]:
+    """(posterior_snr.csv rows, their {run: source}) of an earlier call with the same `settings`, less the untrained
+    reference and `runs` (measured again); ([], {}) without one."""
+    csv_path, summary_path = out_dir / "posterior_snr.csv", out_dir / "summary.json"
+    if not (csv_path.exists() and summary_path.exists()):
+        return [], {}
+    rows, saved = _read_resumable(csv_path, summary_path, settings)
+    rows = [row for row in rows if row["run"] not in {"untrained", *runs}]
+    return rows, {k: v for k, v in saved.get("snr", {}).items() if k in {row["run"] for row in rows}}
+
+
+def _read_resumable(csv_path: Path, summary_path: Path, settings: Mapping[str, Any]) -> tuple[list[dict], dict]:
+    saved = json.loads(summary_path.read_text())
+    settings = json.loads(json.dumps(dict(settings)))  # tuples as lists, as summary.json holds them
+    differ = [k for k in RESUME_SETTINGS if saved.get(k) != settings[k]]
     if differ:
         raise ValueError(f"cannot resume {csv_path}: its {differ} differ from this call's "
-                         f"({', '.join(f'{k}={settings.get(k, sorted(eval_at))!r}' for k in differ)}); "
-                         "delete it or call without resume")
-    return rows, saved
+                         f"({', '.join(f'{k}={settings[k]!r}' for k in differ)}); delete it or call without resume")
+    with csv_path.open(newline="") as f:
+        return [{k: _parse(v) for k, v in row.items() if v != ""} for row in csv.DictReader(f)], saved
 
 
 def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: int, eval_at: Sequence[int],
@@ -431,10 +446,11 @@ def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: i
     if snr:
         keys = [*CAMERA_KEYS, "pose"]
         trained = {name: modality_encoders_of(run, keys) for name, run in snr.items()}
+        kept_snr, saved["snr"] = kept_snr_rows(out_dir, settings, list(snr)) if resume else ([], {})
         snr_rows = [{"run": name, **row}
                     for name, encoders in {"untrained": reinitialized(next(iter(trained.values())), seed), **trained}.items()
                     for row in posterior_snr(data, encoders)]
-        _write_rows(out_dir / "posterior_snr.csv", snr_rows)
+        _write_rows(out_dir / "posterior_snr.csv", snr_rows[:len(keys)] + kept_snr + snr_rows[len(keys):])
         for row in snr_rows:
             print(f"# posterior SNR {row['run']} {row['modality']}: mean spread {row['mean_spread']:.4f}, "
                   f"std {row['posterior_std']:.3f}, snr {row['snr']:.3f}", flush=True)
@@ -457,7 +473,7 @@ def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: i
     summary = {**settings, "eval_at": sorted(eval_at),
                "variants": [asdict(v) for v in variants],
                "frozen": {**saved.get("frozen", {}), **{k: str(v) for k, v in (frozen or {}).items()}},
-               "snr": {k: str(v) for k, v in (snr or {}).items()},
+               "snr": {**saved.get("snr", {}), **{k: str(v) for k, v in (snr or {}).items()}},
                "chance": chance, "pose_floor": floor,
                "final": {r["variant"]: {k: r[k] for k in r if k.startswith("rmse_")}
                          for r in rows if r["updates"] == max(eval_at)},

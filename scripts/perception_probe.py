@@ -65,8 +65,9 @@ def main(argv=None) -> dict:
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     p.add_argument("--out", default=str(ROOT / "results" / "perception_probe"))
     p.add_argument("--resume", action="store_true",
-                   help="keep the rows of --out's probe.csv (same frames, seed and --eval-at; else an error) and "
-                        "probe only the variants and runs it lacks: add a run while others' checkpoints are gone")
+                   help="keep the rows of --out's probe.csv and posterior_snr.csv (same frames and seed, probe.csv's "
+                        "--eval-at; else an error) and measure only the variants and runs they lack: add a run while "
+                        "others' checkpoints are gone")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("overrides", nargs="*", help="hydra overrides of the training config (after --)")
     args = p.parse_args(argv)

@@ -1,5 +1,6 @@
 """The supervised perception probe (pipelines/perception_probe.py, scripts/perception_probe.py)."""
 
+import csv
 import json
 import sys
 from pathlib import Path
@@ -150,3 +151,29 @@ def test_resume_keeps_the_earlier_rows_and_probes_only_what_is_new(tmp_path, cap
     with pytest.raises(ValueError, match=r"its \['seed'\] differ"):
         perception_probe.main(["--eval-at", "1", "2", "--variants", "pose", "--resume", "--seed", "1",
                                "--frames", "none", *common[:-3], "env.image_size=32"])
+
+
+def test_resume_keeps_the_posterior_snr_rows_of_runs_not_measured_again(tmp_path, monkeypatch):
+    """`make results-posterior-snr` with one new run adds its rows; the rows of runs whose checkpoints are gone stay."""
+    import peginsert.pipelines.perception_probe as probe
+
+    # a run's "encoders" is its name; posterior_snr reports the name's length as its spread (an independent value)
+    monkeypatch.setattr(probe, "modality_encoders_of", lambda run, keys: str(run))
+    monkeypatch.setattr(probe, "reinitialized", lambda encoders, seed: "untrained")
+    monkeypatch.setattr(probe, "posterior_snr", lambda data, encoders: [
+        {"modality": m, "mean_spread": float(len(encoders)), "posterior_std": 1.0, "snr": float(len(encoders))}
+        for m in ("camera_0", "camera_1", "pose")])
+    common = dict(episodes=4, steps=1, eval_at=[1], variants=[], frames=tmp_path / "frames.npz", progress=False,
+                  env_kwargs={"pixels": True, "image_size": 32})
+    probe.run(tmp_path, snr={"a": "run_a"}, **common)
+    summary = probe.run(tmp_path, snr={"bb": "run_bbbb"}, resume=True, **common)
+    with (tmp_path / "posterior_snr.csv").open() as f:
+        rows = [(r["run"], r["modality"], float(r["mean_spread"])) for r in csv.DictReader(f)]
+    assert [r[0] for r in rows] == ["untrained"] * 3 + ["a"] * 3 + ["bb"] * 3
+    assert {r[2] for r in rows if r[0] == "a"} == {5.0} and {r[2] for r in rows if r[0] == "bb"} == {8.0}
+    assert summary["snr"] == {"a": "run_a", "bb": "run_bbbb"}
+    probe.run(tmp_path, snr={"a": "run_aa"}, resume=True, **common)  # a measured again: replaced, bb kept
+    with (tmp_path / "posterior_snr.csv").open() as f:
+        assert [(r["run"], r["mean_spread"]) for r in csv.DictReader(f)][3::3] == [("bb", "8.0"), ("a", "6.0")]
+    with pytest.raises(ValueError, match=r"its \['seed'\] differ"):
+        probe.run(tmp_path, snr={"c": "run_c"}, resume=True, seed=1, **dict(common, frames=None))
