@@ -370,14 +370,17 @@ results-ch4-drq-shift1-probe: setup
 # Figs. 4.5 / 4.7 / 4.8: MVDeepMDP variants (the gPoE / none / independent member is results-ch4-mvdeepmdp),
 # each evaluated zero-shot on Table 4.2 (transferability); 3 seeds for the fusions, CH4_VARIANT_SEEDS (2) else.
 CH4_VARIANT_SEEDS ?= 0 1
+# Which variants a target trains (e.g. `make results-ch4-fusion CH4_FUSIONS=naive CH4_SEEDS=0`).
+CH4_FUSIONS ?= poe moe naive
+CH4_ABLATIONS ?= no_reward no_views no_joint_gpoe
 ch4_variant = $(EXPERIMENT) $(1) --seeds $(2) --jobs $(CH4_JOBS) --scenarios transferability $(4) \
 	--scenario-trials $(CH4_SCENARIO_TRIALS) -- $(MVDEEPMDP_CH4_REALISTIC) $(3) uncertainty=realistic \
 	eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) train.save_buffer=true
 .PHONY: results-ch4-mvdeepmdp results-ch4-fusion results-ch4-ablation results-ch4-state-processing results-ch4-figures
 results-ch4-fusion: setup
-	for f in poe moe naive; do $(call ch4_variant,mvdeepmdp_$${f}_realistic_ch4,$(CH4_SEEDS),fusion=$$f,latents) || exit 1; done
+	for f in $(CH4_FUSIONS); do $(call ch4_variant,mvdeepmdp_$${f}_realistic_ch4,$(CH4_SEEDS),fusion=$$f,latents) || exit 1; done
 results-ch4-ablation: setup
-	for a in no_reward no_views no_joint_gpoe; do \
+	for a in $(CH4_ABLATIONS); do \
 		$(call ch4_variant,mvdeepmdp_$${a}_realistic_ch4,$(CH4_VARIANT_SEEDS),ablation=$$a) || exit 1; done
 results-ch4-state-processing: setup
 	for p in concat symlog; do \
