@@ -192,7 +192,8 @@ results-posterior-snr: setup
 # TC1, with the cameras, the wrench, both, or the pose held at a reference episode's reset reading, or the cameras
 # at each episode's own first frame (cameras_frozen). Resumes. Add runs: OCCLUSION_RUNS="outputs/experiments/<exp>/seed0 ...".
 # The committed DrQ row: make results-occlusion OCCLUSION_RUNS=outputs/experiments/drq_cpu_realistic/seed0 \
-#   OCCLUSION_CONDITIONS="none cameras"
+#   OCCLUSION_CONDITIONS="none cameras"; the MVDeepMDP row: OCCLUSION_RUNS=outputs/experiments/\
+#   mvdeepmdp_beta_perdim_realistic_l2mm_3updates/seed0 OCCLUSION_CONDITIONS="none cameras pose"
 OCCLUSION_RUNS ?= outputs/experiments/sac_cpu_realistic_ch4/seed0
 OCCLUSION_CONDITIONS ?= none cameras cameras_frozen wrench cameras+wrench pose
 OCCLUSION_TRIALS ?= 30
@@ -205,7 +206,9 @@ results-occlusion: setup
 SENSITIVITY_RUNS ?= $(foreach r,sac_cpu_realistic_ch4/seed0 sac_cpu_realistic_30k/seed1 drq_cpu_realistic/seed0 \
 	deepmdp_cpu_realistic_l2mm_3updates/seed0 mvdeepmdp_cpu_realistic/seed0 mvdeepmdp_cpu_realistic_3updates/seed0 \
 	mvdeepmdp_cpu_realistic_l2mm_3updates/seed0 mvdeepmdp_naive_realistic_l2mm_3updates/seed0 \
-	mvdeepmdp_mean_realistic_l2mm_3updates/seed0 mvdeepmdp_stopgrad_realistic_l2mm_3updates/seed0,outputs/experiments/$(r))
+	mvdeepmdp_mean_realistic_l2mm_3updates/seed0 mvdeepmdp_stopgrad_realistic_l2mm_3updates/seed0 \
+	mvdeepmdp_beta_perdim_realistic_l2mm_3updates/seed0 deepmdp_detachnext_realistic_l2mm_3updates/seed0 \
+	drq_cpu_realistic_l2mm_3updates/seed0,outputs/experiments/$(r))
 SENSITIVITY_TRIALS ?= 10
 results-action-sensitivity: setup
 	$(PY) scripts/action_sensitivity.py $(SENSITIVITY_RUNS) --trials $(SENSITIVITY_TRIALS) --out results/action_sensitivity \
