@@ -17,6 +17,12 @@ the base keys that ``--pair`` names.
 Keys that measure a different computation under the same name are mapped with ``--pair NOW=BASE`` (e.g.
 ``--pair mvdeepmdp_pixels_stopgrad_updates_per_s=mvdeepmdp_pixels_updates_per_s``: before the off-policy
 core, the MVDeepMDP key measured the stop-gradient ELBO).
+
+``--op-counts`` adds what timings on a noisy host cannot resolve: each side's measurements once more under
+``torch.profiler`` (not timed), and per key the compute ops (``COMPUTE_OPS``: convolutions, matrix products,
+LayerNorm, SiLU, softmax, with their backward; ~85 % of an update's CPU time) whose calls per update differ
+between the two sides (``op_count_changes``: ``{op: [base, now]}``). Same counts: the same computation, whatever
+the timings say. (Bookkeeping ops such as ``aten::item`` vary with the sampled batch and are left out.)
 """
 
 from __future__ import annotations
@@ -67,6 +73,73 @@ def run_bench(tree: Path, package_root: Path, bench_args: list[str]) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+COMPUTE_OPS = ("aten::convolution", "aten::convolution_backward", "aten::addmm", "aten::mm", "aten::bmm",
+               "aten::native_layer_norm", "aten::native_layer_norm_backward", "aten::silu", "aten::silu_backward",
+               "aten::_softmax", "aten::_softmax_backward_data")
+
+
+def profile_op_counts(tree: Path, bench_args: list[str]) -> dict[str, dict[str, float]]:
+    """Run in a subprocess by :func:`run_op_counts`: the tree's bench_learner.py measurements, each update loop
+    profiled instead of timed; {key: {compute op: calls per update}}."""
+    import torch
+    from torch.profiler import ProfilerActivity, profile
+
+    sys.path.insert(0, str(tree / "scripts"))
+    import bench_learner
+
+    args = bench_learner.parse_args(bench_args)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    ctx = bench_learner.make_context(args)
+    counts: dict[str, float] = {}
+
+    def profiled_updates(ctx, update) -> float:  # replaces bench_learner.time_updates: same sample/update/priority
+        def step() -> None:
+            batch = ctx.buffer.sample().to(ctx.device)
+            update(batch)
+            ctx.buffer.update_tensordict_priority(batch.to("cpu"))
+
+        for _ in range(ctx.args.warmup):
+            step()
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(ctx.args.updates):
+                step()
+        counts.update({e.key: e.count / ctx.args.updates for e in prof.key_averages() if e.key in COMPUTE_OPS})
+        return 0.0
+
+    bench_learner.time_updates = profiled_updates
+    out = {}
+    for key, fn in bench_learner.MEASUREMENTS.items():
+        if args.only is None or key in args.only:
+            counts.clear()
+            fn(ctx)
+            out[key] = dict(counts)
+    return out
+
+
+def run_op_counts(tree: Path, package_root: Path, bench_args: list[str]) -> dict[str, dict[str, float]]:
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(package_root), env.get("PYTHONPATH")]))
+    cmd = [sys.executable, __file__, "--profile-tree", str(tree), "--", *bench_args]
+    proc = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed in {tree} (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def op_count_changes(now: dict[str, dict[str, float]], base: dict[str, dict[str, float]],
+                     pairs: dict[str, str]) -> dict[str, dict[str, list[float]]]:
+    """Per key, {op: [calls per update at base, now]} for every op whose count differs (absent: 0)."""
+    out = {}
+    for key, ops in now.items():
+        other = base.get(pairs.get(key, key))
+        if other is not None:
+            out[key] = {op: [other.get(op, 0.0), ops.get(op, 0.0)] for op in sorted(ops.keys() | other.keys())
+                        if ops.get(op, 0.0) != other.get(op, 0.0)}
+    return out
+
+
 def compare(now: list[dict], base: list[dict], pairs: dict[str, str]) -> dict[str, dict]:
     out = {}
     for key in now[0]:
@@ -85,13 +158,20 @@ def compare(now: list[dict], base: list[dict], pairs: dict[str, str]) -> dict[st
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--base", required=True, help="git commit (or ref) to compare against")
+    p.add_argument("--base", default=None, help="git commit (or ref) to compare against (required)")
     p.add_argument("--rounds", type=int, default=2, help="runs of each side, alternating")
     p.add_argument("--pair", action="append", default=[], metavar="NOW=BASE", help="key now = key at base")
     p.add_argument("--out", type=Path, default=None, help="write the JSON here")
     p.add_argument("--keys", nargs="+", default=None, help="measurements to run (default: all)")
+    p.add_argument("--op-counts", action="store_true", help="also profile each side once: op_count_changes")
+    p.add_argument("--profile-tree", type=Path, default=None, help=argparse.SUPPRESS)  # run_op_counts' subprocess
     p.add_argument("bench_args", nargs="*", help="arguments for bench_learner.py (after --)")
     args = p.parse_args(argv)
+    if args.profile_tree is not None:
+        print(json.dumps(profile_op_counts(args.profile_tree, args.bench_args)))
+        return {}
+    if args.base is None:
+        p.error("--base is required: the commit to compare against")
     if args.rounds < 1:
         p.error(f"--rounds must be >= 1, got {args.rounds}")
     pairs = {}
@@ -119,6 +199,8 @@ def main(argv=None) -> dict:
                 for label, (where, pkg, only) in sides.items():
                     print(f"# round {i + 1}/{args.rounds}: {label}", file=sys.stderr, flush=True)
                     runs[label].append(run_bench(where, pkg, [*args.bench_args, *only]))
+            ops = {label: run_op_counts(where, pkg, [*args.bench_args, *only])
+                   for label, (where, pkg, only) in sides.items()} if args.op_counts else None
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=REPO, capture_output=True)
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
@@ -128,6 +210,8 @@ def main(argv=None) -> dict:
               "loadavg_1min_before_after": [round(load_before[0], 2), round(os.getloadavg()[0], 2)],
               "bench_args": args.bench_args,
               "keys": compare(runs["now"], runs["base"], pairs), "now_runs": runs["now"], "base_runs": runs["base"]}
+    if ops is not None:
+        result["op_count_changes"] = op_count_changes(ops["now"], ops["base"], pairs)
     text = json.dumps(result, indent=1)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -358,7 +358,7 @@ def test_bench_learner_vs_commit_times_both_trees_and_pairs_renamed_keys(tmp_pat
     bench = "--updates 1 --warmup 1 --batch 8 --image-size 16 --channels cpu --specs synthetic"
     keys = ["sac_state_updates_per_s", "mvdeepmdp_pixels_updates_per_s", "no_such_key_updates_per_s"]
     out = tmp_path / "vs.json"
-    result = vs.main(["--base", "HEAD", "--rounds", "1", "--out", str(out), "--keys", *keys,
+    result = vs.main(["--base", "HEAD", "--rounds", "1", "--out", str(out), "--keys", *keys, "--op-counts",
                       "--pair", "mvdeepmdp_pixels_updates_per_s=sac_state_updates_per_s", "--", *bench.split()])
     assert set(result["keys"]) == set(result["now_runs"][0]) & set(keys) == set(keys[:2])  # only those asked for
     assert set(result["base_runs"][0]) & vs.measurements_of(vs.REPO) == {"sac_state_updates_per_s"}
@@ -371,6 +371,12 @@ def test_bench_learner_vs_commit_times_both_trees_and_pairs_renamed_keys(tmp_pat
         paired = result["now_runs"][0][key] / result["base_runs"][0][row["base_key"]]
         assert row["paired_ratio_median"] == round(paired, 3) and row["paired_ratio_range"] == [round(paired, 3)] * 2
     assert result["keys"]["mvdeepmdp_pixels_updates_per_s"]["base_key"] == "sac_state_updates_per_s"
+    # op counts: the same code on both sides calls the same ops; the paired MVDeepMDP key runs convolutions
+    # (two cameras x 4 layers, observation and next, at least) where the state SAC runs none
+    changes = result["op_count_changes"]
+    assert changes["sac_state_updates_per_s"] == {}
+    base_conv, now_conv = changes["mvdeepmdp_pixels_updates_per_s"]["aten::convolution"]
+    assert base_conv == 0 and now_conv >= 16
     with pytest.raises(SystemExit):
         vs.main(["--base", "no-such-commit-0123", "--keys", "sac_state_updates_per_s"])
     assert "is not a commit" in capsys.readouterr().err
