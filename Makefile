@@ -293,6 +293,17 @@ MVDEEPMDP_CH4 ?= pipeline=mvdeepmdp_cpu loss.kl_balance=0.95 loss.detach_next_fu
 MVDEEPMDP_CH4_REALISTIC ?= $(MVDEEPMDP_CH4) loss.beta=$(KL_PER_DIM_BETA)
 results-ch4-mvdeepmdp: setup
 	$(call ch4_experiment,mvdeepmdp_beta_perdim_realistic_l2mm_3updates,$(MVDEEPMDP_CH4_REALISTIC) fusion=gpoe)
+# Table 4.3's block-trained rows (issue 10: where the PCB-trained policies fail on the blocks zero-shot): SAC and
+# MVDeepMDP trained as in chapter 4 but on block1 / block_board, evaluated zero-shot on blocks 1-6 (cross_domain);
+# the report puts them beside the PCB-trained rows (pipelines/ch4_report.py TRAINED_ELSEWHERE).
+CH4_BLOCK_SCENARIO = --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) --scenarios cross_domain --scenario-trials $(CH4_SCENARIO_TRIALS)
+.PHONY: results-ch4-block-trained
+results-ch4-block-trained: setup
+	$(EXPERIMENT) sac_cpu_realistic_ch4_block1 $(CH4_BLOCK_SCENARIO) -- pipeline=sac_cpu env.part=block1 \
+		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) train.save_buffer=true
+	$(EXPERIMENT) mvdeepmdp_beta_perdim_realistic_ch4_block1 $(CH4_BLOCK_SCENARIO) -- $(MVDEEPMDP_CH4_REALISTIC) \
+		fusion=gpoe env.part=block1 uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) \
+		train.save_buffer=true
 # The first chapter-4 runs, at the thesis' protocol (the presets' 5 mm / 15 deg and updates per rollout; MVDeepMDP
 # at beta 1): `results/<method>_cpu_realistic/`, kept in the report's probes' table.
 CH4_THESIS_PROTOCOL_RUNS := $(patsubst %,results-ch4-%-thesis-protocol,$(filter-out sac,$(CH4_METHODS)))

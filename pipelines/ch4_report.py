@@ -31,8 +31,8 @@ from peginsert.pipelines.perception_probe import xy_rmse
 from peginsert.pipelines.rliable_stats import aggregate, improvement, score_matrices
 from peginsert.pipelines.transfer import SCENARIOS, THESIS_TABLES
 
-__all__ = ["BUDGET_RUNS", "EXPERIMENTS", "TIERS", "load_adaptation", "load_histories", "load_method_runs",
-           "load_separation", "ranking_verdicts", "scenario_table", "success_at_updates", "write_report"]
+__all__ = ["BUDGET_RUNS", "EXPERIMENTS", "TIERS", "TRAINED_ELSEWHERE", "load_adaptation", "load_histories",
+           "load_method_runs", "load_separation", "ranking_verdicts", "scenario_table", "success_at_updates", "write_report"]
 
 #: thesis label -> results folder of its chapter-4 experiment (made by `make results-ch4-<label lowercased>`:
 #: every method under sac_cpu's protocol, 2 mm / 3 deg and 3 updates per rollout)
@@ -42,6 +42,13 @@ EXPERIMENTS: dict[str, str] = {
     "DeepMDP": "deepmdp_detachnext_realistic_l2mm_3updates", "DBC": "dbc_cpu_realistic_l2mm_3updates",
     "MVDeepMDP": "mvdeepmdp_beta_perdim_realistic_l2mm_3updates",
 }
+#: rows trained on another object, shown beside the methods in one scenario's tables (not in its rliable
+#: aggregate): Table 4.3's block-trained rows, where the PCB-trained policies fail on the blocks zero-shot
+#: (`make results-ch4-block-trained`: trained on block1 / block_board, evaluated on blocks 1-6)
+TRAINED_ELSEWHERE: dict[str, dict[str, str]] = {"cross_domain": {
+    "SAC, trained on block1": "sac_cpu_realistic_ch4_block1",
+    "MVDeepMDP, trained on block1": "mvdeepmdp_beta_perdim_realistic_ch4_block1",
+}}
 #: the thesis' ranking on transfer (§4.3): each tier above the next; the first relation is ">="
 TIERS: tuple[tuple[str, ...], ...] = (("MVDeepMDP",), ("SVEA", "DBC"), ("DeepMDP", "PAD"), ("SAC", "DrQ"))
 TIER_RELATIONS = (">=", ">", ">")
@@ -84,7 +91,8 @@ def _spread(values: Sequence[float], scale: float, fmt: str) -> str:
 
 def scenario_table(scenario: str, rows: Mapping[str, Sequence[Mapping[str, Any]]], metric: str) -> str:
     """Markdown table in the thesis' layout: one row per method, per object our mean [min-max] over seeds and,
-    in the adjacent column, the thesis' value (`metric`: "success_rate" or "mean_time_s")."""
+    in the adjacent column, the thesis' value (`metric`: "success_rate" or "mean_time_s"). Labels that are not
+    methods (e.g. `TRAINED_ELSEWHERE`'s) follow the methods."""
     spec = SCENARIOS[scenario]
     thesis = THESIS_TABLES[scenario]
     columns = list(thesis["columns"])
@@ -92,7 +100,7 @@ def scenario_table(scenario: str, rows: Mapping[str, Sequence[Mapping[str, Any]]
     title = "Success rate [%]" if metric == "success_rate" else "Mean time [s]"
     header = f"| {title} | " + " | ".join(f"{thesis['columns'][c]} | (thesis)" for c in columns) + " |"
     lines = [header, "|---" * (2 * len(columns) + 1) + "|"]
-    for method in EXPERIMENTS:
+    for method in [*EXPERIMENTS, *(label for label in rows if label not in EXPERIMENTS)]:
         ours = rows.get(method, [])
         theirs = thesis[key].get(method)
         if not ours and theirs is None:
@@ -452,8 +460,12 @@ def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2
             lines += ["No run has this scenario yet.", ""]
             continue
         trials = sorted({int(r["trials"]) for v in rows.values() for r in v})
-        lines += [f"Test case 1, {', '.join(map(str, trials))} trials per object and seed (thesis: 100).", "",
-                  scenario_table(name, rows, "success_rate"), "", scenario_table(name, rows, "mean_time_s"), ""]
+        elsewhere = {label: v for label, e in TRAINED_ELSEWHERE.get(name, {}).items()
+                     if (v := [row for _, row in _labelled(load_method_runs(results_root, e), label, (name,))])}
+        lines += [f"Test case 1, {', '.join(map(str, trials))} trials per object and seed (thesis: 100)."
+                  + ("".join(f" {label}: `results/{TRAINED_ELSEWHERE[name][label]}`." for label in elsewhere)), "",
+                  scenario_table(name, {**rows, **elsewhere}, "success_rate"), "",
+                  scenario_table(name, {**rows, **elsewhere}, "mean_time_s"), ""]
         _bars(name, rows, out_dir / f"{name}_bars.png")
         scores, agg = _aggregate([p for m, r in present.items() for p in _labelled(r, m, (name,))], reps, seed)
         plot_aggregates(scores, agg, out_dir, prefix=f"{name}_")

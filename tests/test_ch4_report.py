@@ -14,6 +14,7 @@ from peginsert.pipelines.action_sensitivity import write_sensitivity_rows
 from peginsert.pipelines.ch4_report import (
     BUDGET_RUNS,
     EXPERIMENTS,
+    TRAINED_ELSEWHERE,
     ranking_verdicts,
     scenario_table,
     write_report,
@@ -91,6 +92,10 @@ def report(tmp_path_factory):
                     "action_change": change, "action_spread": 0.8, "relative_change": change / 0.8}
                    for condition, change in (("cameras", 1.6), ("pose", 0.4))]
     write_sensitivity_rows(sensitivity, root / "action_sensitivity" / "sensitivity.csv")
+    # a block-trained run (Table 4.3's extra row): only its cross-domain scenario, 0.7 on block1 (+0.05 per block)
+    block_run = root / TRAINED_ELSEWHERE["cross_domain"]["SAC, trained on block1"] / "seed0"
+    write_csv([_row("sac_cpu", c, "block_board", min(1.0, 0.7 + 0.05 * i), 0)
+               for i, c in enumerate(THESIS_TABLES["cross_domain"]["columns"])], block_run / "transfer" / "cross_domain" / "eval.csv")
     out = root / "chapter4"
     summary = write_report(root, out, reps=100)
     return root, out, summary
@@ -229,3 +234,16 @@ def test_probes_with_an_evaluation_get_their_test_cases_in_the_report_and_the_re
     # the README table holds the method and probe tables, headings turned to bold lines, no plots
     assert "| MVDeepMDP | 3 | 90 [80-100] |" in table and "**Training part (part1 / pcb1), 7 test cases**" in table
     assert "##" not in table and "![" not in table
+
+
+def test_block_trained_rows_follow_the_methods_in_table_4_3_and_stay_out_of_its_aggregate(report):
+    root, out, summary = report
+    text = (out / "report.md").read_text()
+    section = text.split("## Cross-domain")[1].split("\n## ")[0]
+    rows = [line for line in section.splitlines() if line.startswith("| SAC, trained on block1 |")]
+    assert len(rows) == 2  # success and time tables
+    assert rows[0].split(" | ")[1:4:2] == ["70", "75"]  # block 1 and block 2, ours; the thesis columns are "-"
+    labels = [line.split(" | ")[0] for line in section.splitlines() if line.startswith("| ") and "---" not in line]
+    assert labels.index("| SAC, trained on block1") > labels.index("| MVDeepMDP")
+    assert "SAC, trained on block1" not in summary["scenarios"]["cross_domain"]["methods"]
+    assert "`results/sac_cpu_realistic_ch4_block1`" in section
