@@ -79,8 +79,8 @@ COMPUTE_OPS = ("aten::convolution", "aten::convolution_backward", "aten::addmm",
 
 
 def profile_op_counts(tree: Path, bench_args: list[str]) -> dict[str, dict[str, float]]:
-    """Run in a subprocess by :func:`run_op_counts`: the tree's bench_learner.py measurements, each update loop
-    profiled instead of timed; {key: {compute op: calls per update}}."""
+    """Run in a subprocess by :func:`run_op_counts`: the tree's bench_learner.py measurements, each one's update
+    loop (warm-up included) under the profiler; {key: {compute op: calls per update}}."""
     import torch
     from torch.profiler import ProfilerActivity, profile
 
@@ -94,19 +94,14 @@ def profile_op_counts(tree: Path, bench_args: list[str]) -> dict[str, dict[str, 
     ctx = bench_learner.make_context(args)
     counts: dict[str, float] = {}
 
-    def profiled_updates(ctx, update) -> float:  # replaces bench_learner.time_updates: same sample/update/priority
-        def step() -> None:
-            batch = ctx.buffer.sample().to(ctx.device)
-            update(batch)
-            ctx.buffer.update_tensordict_priority(batch.to("cpu"))
+    timed_updates = bench_learner.time_updates
 
-        for _ in range(ctx.args.warmup):
-            step()
+    def profiled_updates(ctx, update) -> float:  # the tree's own update loop, warm-up included, under the profiler
         with profile(activities=[ProfilerActivity.CPU]) as prof:
-            for _ in range(ctx.args.updates):
-                step()
-        counts.update({e.key: e.count / ctx.args.updates for e in prof.key_averages() if e.key in COMPUTE_OPS})
-        return 0.0
+            rate = timed_updates(ctx, update)
+        n = ctx.args.warmup + ctx.args.updates
+        counts.update({e.key: e.count / n for e in prof.key_averages() if e.key in COMPUTE_OPS})
+        return rate
 
     bench_learner.time_updates = profiled_updates
     out = {}
