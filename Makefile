@@ -154,9 +154,11 @@ results-kl-balance-probe: setup
 results-camera-resolution: setup
 	$(PY) scripts/camera_resolution.py --out results/camera_resolution
 # Supervised probe of the realistic cell (issue 10's shortfall): can the camera CNN read the hidden offset, and
-# after how many updates? 3000 training-env frames, 4 regressors; about 60 min on one loaded core.
+# after how many updates? 3000 training-env frames, 6 regressors (the last two: one camera each), ~15 min each on
+# one loaded core; --resume keeps the regressors probe.csv already holds.
 results-perception-probe: setup
-	$(PY) scripts/perception_probe.py --eval-at 100 250 500 1000 1500 --threads 1 --out results/perception_probe --no-progress
+	$(PY) scripts/perception_probe.py --eval-at 100 250 500 1000 1500 --threads 1 --out results/perception_probe --resume \
+		--no-progress
 # The same frames, a head on the frozen camera encoders of trained ch4 runs (their checkpoints under outputs/, from
 # make results-ch4-drq / results-ch4-mvdeepmdp) and on an untrained copy; spread.csv: the untrained camera
 # pathway's spread over the frames per spatial-softmax temperature. A few minutes once the frames are cached.

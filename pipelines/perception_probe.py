@@ -51,15 +51,17 @@ DEAD_STD = 1e-3  # an embedding dimension whose std over the frames is under thi
 @dataclass(frozen=True)
 class ProbeVariant:
     name: str
-    cameras: bool
+    cameras: tuple[str, ...]  # the camera keys it reads (): none)
     pose: bool
-    shift_pad: int = 0  # DrQ's random shift of both cameras on every training batch (0: none)
+    shift_pad: int = 0  # DrQ's random shift of its cameras on every training batch (0: none)
 
 
-VARIANTS = (ProbeVariant("pose", cameras=False, pose=True),
-            ProbeVariant("cameras", cameras=True, pose=False),
-            ProbeVariant("cameras+pose", cameras=True, pose=True),
-            ProbeVariant("cameras+pose+shift", cameras=True, pose=True, shift_pad=4))
+VARIANTS = (ProbeVariant("pose", cameras=(), pose=True),
+            ProbeVariant("cameras", cameras=CAMERA_KEYS, pose=False),
+            ProbeVariant("cameras+pose", cameras=CAMERA_KEYS, pose=True),
+            ProbeVariant("cameras+pose+shift", cameras=CAMERA_KEYS, pose=True, shift_pad=4),
+            # one camera each: which view holds the offset (every trained RL encoder keeps camera 1 only)
+            *(ProbeVariant(cam, cameras=(cam,), pose=False) for cam in CAMERA_KEYS))
 
 
 def collect(env_kwargs: Mapping[str, Any], episodes: int, steps: int, *, seed: int = 0,
@@ -167,11 +169,11 @@ def train_probe(data: Mapping[str, np.ndarray], variant: ProbeVariant, *, eval_a
     from peginsert.components.encoders import make_multimodal_encoder
 
     torch.manual_seed(seed)
-    keys = [*(CAMERA_KEYS if variant.cameras else ()), *(("pose",) if variant.pose else ())]
+    keys = [*variant.cameras, *(("pose",) if variant.pose else ())]
     tensors = TensorDict({k: torch.from_numpy(data[k]) for k in (*keys, "label")}, batch_size=[len(data["label"])])
-    encoder = make_multimodal_encoder(_observation_spec(data, keys), image_keys=CAMERA_KEYS if variant.cameras else (),
+    encoder = make_multimodal_encoder(_observation_spec(data, keys), image_keys=variant.cameras,
                                       state_keys=("pose",) if variant.pose else (), image_channels=image_channels)
-    shift = RandomShift(variant.shift_pad, list(CAMERA_KEYS)) if variant.shift_pad and variant.cameras else None
+    shift = RandomShift(variant.shift_pad, list(variant.cameras)) if variant.shift_pad and variant.cameras else None
     return fit(_Regressor(encoder, keys, encoder.out_features), tensors, data["episode"], variant.name,
                eval_at=eval_at, augment=shift, seed=seed, **fit_kwargs)
 

@@ -54,14 +54,33 @@ def synthetic(n=600, episodes=60, seed=0):
 def test_the_probe_learns_what_its_inputs_hold_and_nothing_else():
     data = synthetic()
     chance = data["label"].std(0)
-    pose = train_probe(data, ProbeVariant("pose", cameras=False, pose=True), eval_at=[10, 400])
+    pose = train_probe(data, ProbeVariant("pose", cameras=(), pose=True), eval_at=[10, 400])
     assert [r["updates"] for r in pose] == [10, 400] and all(r["variant"] == "pose" for r in pose)
     final = np.array([pose[-1][f"rmse_{k}"] for k in LABELS])
     assert np.all(final < 0.25 * chance), (final, chance)  # the label is a linear function of the pose
-    noise = train_probe(data, ProbeVariant("cameras", cameras=True, pose=False), eval_at=[100],
+    noise = train_probe(data, ProbeVariant("cameras", cameras=("camera_0", "camera_1"), pose=False), eval_at=[100],
                         image_channels=(8, 8, 8, 8))
     held_out = np.array([noise[-1][f"rmse_{k}"] for k in LABELS])
     assert np.all(held_out > 0.8 * chance), (held_out, chance)  # random frames: no better than the mean
+
+
+def test_a_one_camera_variant_reads_that_camera_alone():
+    """camera_1 shows a bright square where the label says, camera_0 noise: only the camera_1 probe learns it."""
+    rng = np.random.default_rng(0)
+    n = 600
+    rows, cols = rng.integers(0, 12, n), rng.integers(0, 12, n)
+    shown = np.zeros((n, 16, 16, 3), dtype=np.uint8)
+    for i, (r, c) in enumerate(zip(rows, cols)):
+        shown[i, r:r + 4, c:c + 4] = 255
+    data = {"camera_0": rng.integers(0, 256, (n, 16, 16, 3), dtype=np.uint8), "camera_1": shown,
+            "pose": np.zeros((n, 6), np.float32), "episode": np.repeat(np.arange(60), n // 60),
+            "label": np.stack([cols, rows, np.zeros(n)], 1).astype(np.float32)}
+    chance = data["label"][:, :2].std(0)
+    final = {cam: np.array([train_probe(data, ProbeVariant(cam, cameras=(cam,), pose=False), eval_at=[300],
+                                        image_channels=(8, 8, 8, 8))[-1][f"rmse_{k}"] for k in LABELS[:2]])
+             for cam in ("camera_0", "camera_1")}
+    assert np.all(final["camera_1"] < 0.5 * chance), (final, chance)
+    assert np.all(final["camera_0"] > 0.8 * chance), (final, chance)
 
 
 def test_a_sharper_spatial_softmax_spreads_the_untrained_camera_pathway_and_leaves_the_pose_alone():
@@ -77,7 +96,7 @@ def test_pose_floor_is_the_hidden_errors_std():
     draws = np.random.default_rng(0).uniform(-2.0, 2.0, 200_000)
     assert floor["rmse_x_mm"] == pytest.approx(draws.std(), rel=0.01) and floor["rmse_yaw_deg"] == pytest.approx(3 / 3**0.5)
     with pytest.raises(ValueError, match=r"eval_at must hold update counts >= 1, got \[0\]"):
-        train_probe(synthetic(), ProbeVariant("pose", cameras=False, pose=True), eval_at=[0])
+        train_probe(synthetic(), ProbeVariant("pose", cameras=(), pose=True), eval_at=[0])
 
 
 def test_script_writes_the_probe_files(tmp_path, monkeypatch):
