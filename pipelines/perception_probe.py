@@ -473,7 +473,8 @@ def run(out_dir: Path, env_kwargs: Mapping[str, Any], *, episodes: int, steps: i
         _write_rows(out_dir / "probe.csv", rows)
         plot(rows, {"chance (predict the mean)": chance, "pose floor (hidden error std)": floor}, out_dir / "curve.png")
     summary = {**settings, "eval_at": sorted(eval_at),
-               "variants": [asdict(v) for v in variants],
+               "variants": [*(v for v in saved.get("variants", []) if v["name"] not in {x.name for x in variants}),
+                            *(asdict(v) for v in variants)],
                "frozen": {**saved.get("frozen", {}), **{k: str(v) for k, v in (frozen or {}).items()}},
                "snr": {**saved.get("snr", {}), **{k: str(v) for k, v in (snr or {}).items()}},
                "chance": chance, "pose_floor": floor,

@@ -165,6 +165,8 @@ def test_resume_keeps_the_earlier_rows_and_probes_only_what_is_new(tmp_path, cap
     assert rows[:3] == first[:3]  # the pose rows as they were, their timings included
     assert [r.split(",")[0] for r in rows[1:]] == ["pose", "pose", "cameras", "cameras"]
     assert set(summary["final"]) == {"pose", "cameras"} and summary["eval_at"] == [1, 2]
+    summary = perception_probe.main(["--eval-at", "1", "2", "--variants", "cameras", "--resume", *common])
+    assert [v["name"] for v in summary["variants"]] == ["pose", "cameras"]  # the kept variant stays described
     with pytest.raises(ValueError, match=r"its \['eval_at'\] differ"):
         perception_probe.main(["--eval-at", "1", "3", "--variants", "cameras+pose", "--resume", *common])
     with pytest.raises(ValueError, match=r"its \['seed'\] differ"):
