@@ -10,7 +10,8 @@ with the command that makes it; nothing is filled in for it.
 Ranking (§4.3, Tables 4.1 / 4.2): MVDeepMDP >= {SVEA, DBC} > {DeepMDP, PAD} > {SAC, DrQ}. Each claim between
 adjacent tiers is judged on the IQM over seeds x conditions of the transfer scenarios (robustness and
 transferability pooled): *confirmed* when the first method's 95 % CI lies above the second's, *reversed* when
-below, otherwise *unresolved* (*consistent* for a ">=" claim).
+below, otherwise *unresolved* (*consistent* for a ">=" claim); *not tested* while either method has fewer than
+MIN_SEEDS seeds (one seed's interval is a point: it would "confirm" any difference).
 """
 
 from __future__ import annotations
@@ -116,7 +117,8 @@ def scenario_table(scenario: str, rows: Mapping[str, Sequence[Mapping[str, Any]]
 
 def ranking_verdicts(methods: Mapping[str, Mapping[str, Sequence[float]]]) -> list[dict[str, Any]]:
     """Every thesis claim between adjacent tiers whose two methods have an IQM interval in `methods`
-    ({method: {"iqm": [point, lo, hi]}}), with its verdict (module docstring)."""
+    ({method: {"iqm": [point, lo, hi], "runs": seeds}}), with its verdict (module docstring); a claim whose
+    methods have fewer than MIN_SEEDS runs each is "not tested" (its intervals hold no seed variability)."""
     out = []
     for upper, lower, relation in zip(TIERS[:-1], TIERS[1:], TIER_RELATIONS, strict=True):
         for a in upper:
@@ -124,7 +126,10 @@ def ranking_verdicts(methods: Mapping[str, Mapping[str, Sequence[float]]]) -> li
                 if a not in methods or b not in methods:
                     continue
                 (pa, la, ha), (pb, lb, hb) = methods[a]["iqm"], methods[b]["iqm"]
-                if la > hb:
+                seeds = min(methods[a].get("runs", MIN_SEEDS), methods[b].get("runs", MIN_SEEDS))
+                if seeds < MIN_SEEDS:  # intervals without seed variability: no verdict
+                    verdict = f"not tested ({seeds} of {MIN_SEEDS} seeds)"
+                elif la > hb:
                     verdict = "confirmed"
                 elif lb > ha:
                     verdict = "reversed"

@@ -146,6 +146,9 @@ def test_ranking_verdicts_follow_the_intervals():
         "DeepMDP > SAC": "confirmed", "DeepMDP > DrQ": "confirmed",
         "PAD > SAC": "unresolved", "PAD > DrQ": "unresolved",
     }
+    few = {m: {"iqm": x, "runs": 3 if m != "SAC" else 1} for m, x in iqm.items()}  # SAC: one seed
+    verdicts = {v["claim"]: v["verdict"] for v in ranking_verdicts(few)}
+    assert verdicts["DeepMDP > SAC"] == "not tested (1 of 3 seeds)" and verdicts["DeepMDP > DrQ"] == "confirmed"
 
 
 def test_time_table_uses_finite_times_only():
