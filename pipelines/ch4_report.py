@@ -183,6 +183,7 @@ PROBE_TEST_CASE_INTRO = ("Runs beside the methods, evaluated after training, sam
 
 TEST_CASE_TITLE = "Training part (part1 / pcb1), 7 test cases"
 PROBE_TEST_CASE_TITLE = "Probes of the shortfall: the 7 test cases after training"
+RANKING_TITLE = "The thesis' ranking on transfer (robustness and transferability pooled)"
 
 
 def _test_case_section(runs: Mapping[str, Mapping[str, Mapping[str, list[dict]]]], *, heading: str,
@@ -452,9 +453,7 @@ def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2
                                      first_column="Probe"))
 
     lines += [""] + test_cases(lambda title: f"## {title}")
-    # the README's chapter-4 block (scripts/readme_tables.py includes a results folder's table.md)
     readme_lines = test_cases(lambda title: f"**{title}** (`results/chapter4/report.md`)")
-    (out_dir / "table.md").write_text("\n".join(readme_lines).rstrip("\n") + "\n")
 
     for name in SCENARIOS:
         rows = {m: [row for _, row in _labelled(r, m, (name,))] for m, r in present.items()}
@@ -479,21 +478,25 @@ def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2
                   f"![bars]({name}_bars.png) ![intervals]({name}_intervals.png) ![profiles]({name}_profiles.png)", ""]
 
     pooled = [p for m, r in present.items() for p in _labelled(r, m, TRANSFER_SCENARIOS)]
-    lines += ["## The thesis' ranking on transfer (robustness and transferability pooled)", ""]
+    ranking = []
     if pooled:
         scores, agg = _aggregate(pooled, reps, seed)
         verdicts = ranking_verdicts(agg["methods"])
         summary["transfer"], summary["ranking"] = agg, verdicts
-        lines += [markdown_table(agg), "", "| Thesis claim | IQM first [%] (95 % CI) | IQM second [%] (95 % CI) | verdict |",
-                  "|---|---|---|---|"]
-        lines += [f"| {v['claim']} | " + " | ".join(f"{100 * x[0]:.0f} [{100 * x[1]:.0f}, {100 * x[2]:.0f}]"
-                                                     for x in (v["iqm_a"], v["iqm_b"])) + f" | {v['verdict']} |"
-                  for v in verdicts]
+        ranking += [markdown_table(agg), "", "| Thesis claim | IQM first [%] (95 % CI) | IQM second [%] (95 % CI) | verdict |",
+                    "|---|---|---|---|"]
+        ranking += [f"| {v['claim']} | " + " | ".join(f"{100 * x[0]:.0f} [{100 * x[1]:.0f}, {100 * x[2]:.0f}]"
+                                                       for x in (v["iqm_a"], v["iqm_b"])) + f" | {v['verdict']} |"
+                    for v in verdicts]
         if not verdicts:
-            lines.append("| (no claim has both of its methods yet) | | | |")
-        lines.append("")
+            ranking.append("| (no claim has both of its methods yet) | | | |")
+        ranking.append("")
     else:
-        lines += ["No run has both transfer scenarios yet.", ""]
+        ranking += ["No run has both transfer scenarios yet.", ""]
+    lines += [f"## {RANKING_TITLE}", ""] + ranking
+    # the README's chapter-4 block (scripts/readme_tables.py includes a results folder's table.md)
+    readme_lines += [f"**{RANKING_TITLE}** (`results/chapter4/report.md`)", ""] + ranking
+    (out_dir / "table.md").write_text("\n".join(readme_lines).rstrip("\n") + "\n")
     histories = {label: h for label, e in {**experiments, **BUDGET_RUNS}.items()
                  if (h := load_histories(results_root, e))}
     summary["budget"] = {label: {seed: {str(u): success_at_updates(h, u) for u in BUDGET_UPDATES}

@@ -239,6 +239,17 @@ def test_probes_with_an_evaluation_get_their_test_cases_in_the_report_and_the_re
     assert "##" not in table and "![" not in table
 
 
+def test_the_readme_table_carries_the_ranking_verdicts_of_the_report(report):
+    _, out, summary = report
+    text, table = (out / "report.md").read_text(), (out / "table.md").read_text()
+    assert "**The thesis' ranking on transfer (robustness and transferability pooled)**" in table
+    verdict_rows = [line for line in text.split("## The thesis' ranking")[1].split("\n## ")[0].splitlines()
+                    if line.startswith("| ") and "---" not in line]
+    assert len(verdict_rows) >= 2 + len(summary["ranking"])  # the IQM table's rows and one per claim
+    assert all(row in table for row in verdict_rows)
+    assert all(f"| {v['claim']} |" in table and v["verdict"] in table for v in summary["ranking"])
+
+
 def test_block_trained_rows_follow_the_methods_in_table_4_3_and_stay_out_of_its_aggregate(report):
     root, out, summary = report
     text = (out / "report.md").read_text()
