@@ -149,6 +149,21 @@ def test_a_run_committed_without_its_scenarios_is_not_skipped(run_experiment, tm
     assert "seed0 already in" in capsys.readouterr().out
 
 
+def test_a_committed_run_whose_checkpoint_is_gone_says_it_trains_again(run_experiment, tmp_path, monkeypatch, capsys):
+    results = tmp_path / "results" / "exp"
+    _commit(results, "seed0", "1.0")  # trained and committed, robustness done, cross_domain not; outputs/ gone
+    (results / "seed0" / "transfer" / "robustness").mkdir(parents=True)
+    (results / "seed0" / "transfer" / "robustness" / "eval.csv").write_text("scenario,trials\nrobustness,3\n")
+    monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0", "--scenarios", "robustness",
+                                      "cross_domain"])
+    run_experiment.main()
+    out = capsys.readouterr().out
+    assert "seed0: results/ holds its training but not cross_domain, and its checkpoint is gone" in out
+    assert "train.py" in out  # retrained: the scenarios need a checkpoint, and the new run's files replace the old
+    assert (results / "seed0" / "eval.csv").read_text().endswith("1,0.5\n")
+    assert (results / "seed0" / "transfer" / "cross_domain" / "eval.csv").exists()
+
+
 def test_only_the_missing_zero_shot_scenarios_are_evaluated(run_experiment, tmp_path, monkeypatch, capsys):
     run_dir = _trained_outputs(tmp_path, transferability=True)  # an interrupted sweep evaluated transferability
     monkeypatch.setattr(sys, "argv", ["run_experiment.py", "exp", "--seeds", "0", "--scenarios", "robustness",
