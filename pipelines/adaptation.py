@@ -78,13 +78,25 @@ def parts_below(run_dir: str | Path, threshold: float, scenarios: Sequence[str] 
     return parts
 
 
+_MISSING = object()
+
+
 def finetune_config(cfg: DictConfig, part: str, checkpoint: str | Path, episodes: int, trials: int,
-                    stop_at_full: bool = False) -> DictConfig:
+                    stop_at_full: bool = False, overrides: Sequence[str] = ()) -> DictConfig:
     """The run's config for fine-tuning on `part` (module docstring), evaluated on test case 1; with
-    `stop_at_full` it stops at the first 100 % (``WINDOW`` successes in a row) instead of after `episodes`."""
+    `stop_at_full` it stops at the first 100 % (``WINDOW`` successes in a row) instead of after `episodes`.
+
+    `overrides` (``key=value``, dotted keys of the run's config, e.g. ``train.updates_per_batch=10``) change the
+    fine-tuning's hyperparameters after the settings above; a key the run's config lacks is refused."""
     if episodes < 1 or trials < 0:
         raise ValueError(f"need episodes >= 1 and trials >= 0, got {episodes}, {trials}")
     c = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
+    for item in overrides:
+        key, sep, _ = str(item).partition("=")
+        if not sep or not key:
+            raise ValueError(f"fine-tuning override {item!r} is not key=value (e.g. train.updates_per_batch=10)")
+        if OmegaConf.select(c, key, default=_MISSING) is _MISSING:
+            raise ValueError(f"fine-tuning override {item!r}: the run's config has no key {key!r}")
     c.env.part, c.env.board = part, None
     c.init_from, c.resume = str(checkpoint), "auto"
     c.train.max_episodes = int(episodes)
@@ -94,14 +106,14 @@ def finetune_config(cfg: DictConfig, part: str, checkpoint: str | Path, episodes
     c.eval.test_cases, c.eval.trials, c.eval.parts, c.eval.boards = [1], int(trials), None, None
     c.eval.record_video = False
     c.report.baselines_dir = None
-    return c
+    return OmegaConf.merge(c, OmegaConf.from_dotlist(list(overrides))) if overrides else c
 
 
 def finetune(run_dir: str | Path, part: str, out_dir: str | Path, *, episodes: int = 100, trials: int = 20,
-             stop_at_full: bool = False, progress: bool = False) -> dict[str, Any]:
+             stop_at_full: bool = False, overrides: Sequence[str] = (), progress: bool = False) -> dict[str, Any]:
     """Fine-tune `run_dir` on `part` into `out_dir` (a run directory; resumable) and summarise it."""
     cfg, checkpoint = load_run_config(run_dir)
-    c = finetune_config(cfg, part, checkpoint, episodes, trials, stop_at_full)
+    c = finetune_config(cfg, part, checkpoint, episodes, trials, stop_at_full, overrides)
     c.progress = bool(progress)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -3,11 +3,13 @@
     python scripts/adapt.py RUN_DIR --below 0.9                # every Table 4.2 part under 90 % zero-shot (TC1)
     python scripts/adapt.py RUN_DIR --parts part2 part6 --episodes 100 --trials 100
     python scripts/adapt.py RUN_DIR --below 0.9 --max-parts 2 --stop-at-full   # the chapter-4 sweep's budget
+    python scripts/adapt.py RUN_DIR --parts part6 --out RUN_DIR/adaptation_utd10 -- train.updates_per_batch=10
 
 A PAD run is also adapted PAD's own way (no reward, encoder only; --pad-steps) on each part, reported beside.
 RUN_DIR holds `checkpoints/last.pt` and `.hydra/config.yaml` (and, for --below, `transfer/transferability/eval.csv`
 from scripts/transfer_eval.py). Each part is fine-tuned into `<out>/<part>/` (a resumable run directory; a
-finished one is not repeated); `<out>/summary.json`, `adaptation.md` and `adaptation.png` summarise them
+finished one is not repeated, so a fine-tuning with other hyperparameters, the `key=value` overrides of the
+run's config after `--`, needs its own --out); `<out>/summary.json`, `adaptation.md` and `adaptation.png` summarise them
 (pipelines/adaptation.py). Default out: RUN_DIR/adaptation.
 """
 
@@ -56,7 +58,10 @@ def main(argv=None) -> int:
                         "fine-tuning (default 1000; 0: none)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default RUN/adaptation)")
     p.add_argument("--no-progress", action="store_true")
-    args = p.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    split = argv.index("--") if "--" in argv else len(argv)
+    args = p.parse_args(argv[:split])
+    overrides = argv[split + 1:]
     if args.episodes < 1 or args.trials < 0:
         p.error(f"need --episodes >= 1 and --trials >= 0, got {args.episodes}, {args.trials}")
     if args.below is not None and not 0.0 < args.below <= 1.0:
@@ -71,7 +76,7 @@ def main(argv=None) -> int:
         for part in parts:
             print(f"adapt: fine-tuning {args.run} on {part} ({args.episodes} episodes) -> {out / part}", flush=True)
             result = finetune(args.run, part, out / part, episodes=args.episodes, trials=args.trials,
-                              stop_at_full=args.stop_at_full, progress=not args.no_progress)
+                              stop_at_full=args.stop_at_full, overrides=overrides, progress=not args.no_progress)
             if is_pad_run(cfg) and args.pad_steps > 0:
                 done = out / part / "pad" / "summary.json"
                 print(f"adapt: PAD's reward-free adaptation on {part} ({args.pad_steps} steps)", flush=True)

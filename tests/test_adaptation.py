@@ -77,6 +77,19 @@ def test_finetune_config_swaps_the_part_and_keeps_the_hyperparameters(trained):
         finetune_config(cfg, "part3", "x", episodes=0, trials=1)
 
 
+def test_finetune_overrides_change_the_named_hyperparameters_and_refuse_unknown_keys(trained):
+    cfg, run = trained
+    c = finetune_config(cfg, "part3", "x", episodes=30, trials=5,
+                        overrides=["train.updates_per_batch=10", "collector.init_random_frames=50"])
+    assert c.train.updates_per_batch == 10 and cfg.train.updates_per_batch != 10
+    assert c.collector.init_random_frames == 50  # applied after the fine-tuning's own settings
+    assert (c.env.part, c.train.max_episodes, c.loss) == ("part3", 30, cfg.loss)
+    with pytest.raises(ValueError, match="no key 'train.updates_per_bach'"):
+        finetune_config(cfg, "part3", "x", episodes=30, trials=5, overrides=["train.updates_per_bach=10"])
+    with pytest.raises(ValueError, match="not key=value"):
+        finetune_config(cfg, "part3", "x", episodes=30, trials=5, overrides=["train.updates_per_batch"])
+
+
 def test_finetune_starts_from_the_trained_weights_and_stops_after_its_episodes(trained, tmp_path):
     _, run = trained
     out = tmp_path / "part2"
@@ -117,6 +130,26 @@ def test_adapt_script_stopped_by_sigterm_exits_143_and_says_how_to_resume(traine
                  "--no-progress"]) == 143
     err = capsys.readouterr().err
     assert "SIGTERM stopped training at env step 42; checkpoint saved to" in err and "rerun the same command" in err
+
+
+def test_adapt_script_passes_the_overrides_after_double_dash_and_refuses_an_unknown_key(trained, tmp_path,
+                                                                                       monkeypatch, capsys):
+    from peginsert.pipelines import adaptation
+
+    _, run = trained
+    seen = []
+
+    def recorded(run, part, out_dir, **kwargs):
+        seen.append(kwargs["overrides"])
+        raise ValueError("stop here")  # the script reports it and exits 2, having passed the overrides on
+
+    main = runpy.run_path(str(ROOT / "scripts" / "adapt.py"), run_name="adapt_script")["main"]
+    monkeypatch.setitem(main.__globals__, "finetune", recorded)
+    args = [str(run), "--parts", "part3", "--out", str(tmp_path), "--no-progress", "--", "train.updates_per_batch=7"]
+    assert main(args) == 2 and seen == [["train.updates_per_batch=7"]]
+    monkeypatch.setitem(main.__globals__, "finetune", adaptation.finetune)
+    assert main([*args[:-1], "train.no_such_key=1"]) == 2
+    assert "the run's config has no key 'train.no_such_key'" in capsys.readouterr().err
 
 
 def test_pad_adapts_its_encoder_without_reward_then_evaluates(trained, tmp_path):
