@@ -376,6 +376,14 @@ results-ch4-sac-protocol-stopgrad-probe: setup
 results-ch4-deepmdp-no-transition-probe: setup
 	$(EXPERIMENT) deepmdp_notransition_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- \
 		pipeline=deepmdp_cpu uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.transition_coef=0.0 train.save_buffer=true
+# DBC's bisimulation term in the form of DBC's released code (per latent dimension, Huber distances) instead of
+# eq. 4's norms: under eq. 4 the L1 distance over all 128 latent dimensions is matched to a reward-scale target and
+# fell from 13 to 0.9 in the first 8k env steps of the chapter-4 DBC run (its `latent_distance` log), a latent
+# compressed ~15x; the code form asks that distance of each dimension.
+.PHONY: results-ch4-dbc-code-form-probe
+results-ch4-dbc-code-form-probe: setup
+	$(EXPERIMENT) dbc_codeform_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=dbc_cpu \
+		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.metric_form=code train.save_buffer=true
 # DrQ under SAC's protocol stays at 17 % on TC1 where sac_cpu (the same networks without augmentation) reaches 100 %.
 # Its 4 px shift is larger than the whole image signal of the hidden placement error (+-2 mm moves the board 3.1 px
 # at 64 px, results/camera_resolution/): only part-to-board offsets survive the shift. The same run with a 1 px shift.

@@ -17,8 +17,16 @@ stop-gradient)::
 
 ``c = bisim_coef`` (DBC: 0.5), ``gamma`` SAC's discount. The next latent ``z'`` is detached (DBC:
 ``next_h.detach()``), so the representation's next pass runs without graph; ``z_i`` in the bisimulation
-term carries the graph, the transition inside it does not. The norms are the paper's (eq. 4: L1 on latents,
-W_2 on Gaussians); DBC's released code takes the same terms per latent dimension (``smooth_l1`` elementwise).
+term carries the graph, the transition inside it does not.
+
+``metric_form="paper"`` (default) takes the norms of eq. 4 (L1 over the latent, W_2 over the Gaussians): the
+whole latent distance is matched to a reward-scale target. DBC's released code (``update_encoder``) matches
+each latent dimension to it instead, with Huber distances (``smooth_l1``, beta 1)::
+
+    metric_form="code":  E_{i,d}[ ( h(z_id - z_jd) - h(r_i - r_j) - gamma sqrt((mu_id - mu_jd)^2 + (s_id - s_jd)^2) )^2 ]
+        h(x) = 0.5 x^2 if |x| < 1 else |x| - 0.5
+
+which asks each of the D dimensions for the distance the paper's form asks of their sum.
 """
 
 from __future__ import annotations
@@ -26,6 +34,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
@@ -35,7 +44,7 @@ from .mvdeepmdp import GaussianMLP
 from .offpolicy_update import OffPolicyUpdater, RepresentationObjective, reward_of
 from .sac import SACModules, make_sac_updater
 
-__all__ = ["DBCLoss", "bisimulation_loss", "make_dbc_updater"]
+__all__ = ["DBCLoss", "METRIC_FORMS", "bisimulation_loss", "bisimulation_loss_code_form", "make_dbc_updater"]
 
 
 def bisimulation_loss(z: torch.Tensor, reward: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor,
@@ -48,19 +57,36 @@ def bisimulation_loss(z: torch.Tensor, reward: torch.Tensor, mu: torch.Tensor, s
     return (z_dist - r_dist - gamma * w2).pow(2).mean()
 
 
+def bisimulation_loss_code_form(z: torch.Tensor, reward: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor,
+                                perm: torch.Tensor, gamma: float) -> torch.Tensor:
+    """DBC's code: the bisimulation residual per latent dimension with Huber distances (module docstring)."""
+    z_dist = F.smooth_l1_loss(z, z[perm], reduction="none")
+    r_dist = F.smooth_l1_loss(reward, reward[perm], reduction="none")
+    w2 = ((mu - mu[perm]).pow(2) + (sigma - sigma[perm]).pow(2)).sqrt()
+    return (z_dist - r_dist - gamma * w2).pow(2).mean()
+
+
+#: DBCLoss(metric_form=...): eq. 4 as the paper writes it, or DBC's released code
+METRIC_FORMS = {"paper": bisimulation_loss, "code": bisimulation_loss_code_form}
+
+
 class DBCLoss(LatentTransitionLoss):
     """DBC's bisimulation, transition and reward losses (module docstring).
 
     Reads ``latent`` and ``("next", latent)``, ``action``, ``("next", reward)``; returns ``loss_bisimulation``,
     ``loss_transition``, ``loss_reward`` and the detached diagnostics ``latent_distance`` (mean
-    ``||z_i - z_j||_1``) and ``bisimilarity`` (mean ``|r_i - r_j| + gamma W_2``). The pairing draws a
-    permutation from torch's global RNG."""
+    ``||z_i - z_j||_1``) and ``bisimilarity`` (mean ``|r_i - r_j| + gamma W_2``), in the paper's norms whatever
+    ``metric_form`` trains. The pairing draws a permutation from torch's global RNG."""
 
     def __init__(self, *, latent_dim: int, action_dim: int, hidden: Sequence[int] = (512, 512),
-                 bisim_coef: float = 0.5, gamma: float = 0.95, min_std: float = 1e-4) -> None:
+                 bisim_coef: float = 0.5, gamma: float = 0.95, min_std: float = 1e-4,
+                 metric_form: str = "paper") -> None:
         super().__init__()
         if not bisim_coef >= 0:
             raise ValueError(f"bisim_coef must be >= 0, got {bisim_coef}")
+        if metric_form not in METRIC_FORMS:
+            raise ValueError(f"metric_form must be one of {sorted(METRIC_FORMS)}, got {metric_form!r}")
+        self.metric_form = metric_form
         if not 0 <= gamma <= 1:
             raise ValueError(f"gamma must be in [0, 1], got {gamma}")
         self.transition = GaussianMLP(in_features=latent_dim + action_dim, latent_dim=latent_dim,
@@ -85,7 +111,7 @@ class DBCLoss(LatentTransitionLoss):
         with torch.no_grad():
             mu_bar, sigma_bar, _ = self.transition(za.detach())
         perm = torch.randperm(z.shape[0], device=z.device)
-        loss_bisim = bisimulation_loss(z, reward, mu_bar, sigma_bar, perm, self.gamma)
+        loss_bisim = METRIC_FORMS[self.metric_form](z, reward, mu_bar, sigma_bar, perm, self.gamma)
         with torch.no_grad():
             w2 = ((mu_bar - mu_bar[perm]).pow(2).sum(-1) + (sigma_bar - sigma_bar[perm]).pow(2).sum(-1)).sqrt()
             diag = {"latent_distance": (z - z[perm]).abs().sum(-1).mean(),
@@ -103,14 +129,15 @@ def make_dbc_updater(
     representation_lr: float = 3e-4,
     weight_decay: float = 0.01,
     gamma: float = 0.95,
+    metric_form: str = "paper",
     **sac_kwargs,
 ) -> OffPolicyUpdater:
     """The core with :class:`DBCLoss` as objective ``"dbc"``: AdamW(``representation_lr``, ``weight_decay``) over
     the encoder (projection included) and both models (DBC steps its encoder with the critic's and the
     bisimulation gradient). ``gamma`` is SAC's discount and the bisimulation metric's; ``min_std`` DBC's sigma
-    floor (1e-4). ``**sac_kwargs``: forwarded to :func:`~peginsert.components.sac.make_sac_updater`."""
+    floor (1e-4); ``metric_form`` the paper's eq. 4 or DBC's code (:data:`METRIC_FORMS`). ``**sac_kwargs``: forwarded to :func:`~peginsert.components.sac.make_sac_updater`."""
     loss = DBCLoss(latent_dim=latent_size(modules), action_dim=int(modules.action_spec.shape[-1]), hidden=hidden,
-                   bisim_coef=bisim_coef, gamma=gamma, min_std=min_std)
+                   bisim_coef=bisim_coef, gamma=gamma, min_std=min_std, metric_form=metric_form)
     loss.set_keys(latent=modules.embedding_key)
     loss.to(next(modules.encoder.parameters()).device)
     optimizer = make_representation_optimizer(nn.ModuleList([modules.encoder, loss]), lr=representation_lr,

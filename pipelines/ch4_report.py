@@ -271,6 +271,7 @@ BUDGET_RUNS: dict[str, str] = {
     "MVDeepMDP, thesis' protocol (5 mm / 15 deg, 1 update, beta 1)": "mvdeepmdp_cpu_realistic",
     "DeepMDP, SAC's protocol, no transition term": "deepmdp_notransition_realistic_l2mm_3updates",
     "DeepMDP as the paper writes it (gradient through phi(s')), SAC's protocol": "deepmdp_cpu_realistic_l2mm_3updates",
+    "DBC, bisimulation term as DBC's code writes it (per latent dimension)": "dbc_codeform_realistic_l2mm_3updates",
 }
 #: learner updates at which the budget table reads each run's rolling training success
 BUDGET_UPDATES = (1000, 2000, 4000, 6000)

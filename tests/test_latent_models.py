@@ -8,7 +8,7 @@ import test_sac
 import torch
 from test_offpolicy_update import _record_steps
 
-from peginsert.components.dbc import bisimulation_loss, make_dbc_updater
+from peginsert.components.dbc import bisimulation_loss, bisimulation_loss_code_form, make_dbc_updater
 from peginsert.components.deepmdp import make_deepmdp_updater
 from peginsert.components.encoders import ProjectedEncoder
 from peginsert.components.sac import make_sac_modules
@@ -146,6 +146,45 @@ def test_bisimulation_loss_is_eq_4_pair_by_pair():
         w2 = (sum(float(mu[i, k] - mu[j, k]) ** 2 + float(sigma[i, k] - sigma[j, k]) ** 2 for k in range(d))) ** 0.5
         terms.append((l1 - abs(float(r[i, 0] - r[j, 0])) - 0.9 * w2) ** 2)
     assert float(bisimulation_loss(z, r, mu, sigma, perm, 0.9)) == pytest.approx(sum(terms) / b, rel=1e-5)
+
+
+def test_bisimulation_code_form_is_dbcs_update_encoder_dimension_by_dimension():
+    torch.manual_seed(0)
+    b, d = 5, 3
+    z, mu, sigma = 2 * torch.randn(b, d), torch.randn(b, d), torch.rand(b, d) + 0.1
+    r, perm = torch.randn(b, 1), torch.tensor([3, 0, 4, 1, 2])
+
+    def huber(x):
+        return 0.5 * x * x if abs(x) < 1 else abs(x) - 0.5
+
+    terms = []
+    for i in range(b):
+        j = int(perm[i])
+        for k in range(d):
+            w2 = (float(mu[i, k] - mu[j, k]) ** 2 + float(sigma[i, k] - sigma[j, k]) ** 2) ** 0.5
+            terms.append((huber(float(z[i, k] - z[j, k])) - huber(float(r[i, 0] - r[j, 0])) - 0.9 * w2) ** 2)
+    assert float(bisimulation_loss_code_form(z, r, mu, sigma, perm, 0.9)) == pytest.approx(sum(terms) / len(terms),
+                                                                                            rel=1e-5)
+    assert float(bisimulation_loss_code_form(z, r, mu, sigma, perm, 0.9)) != pytest.approx(
+        float(bisimulation_loss(z, r, mu, sigma, perm, 0.9)), rel=1e-2)
+
+
+def test_dbc_metric_form_picks_the_bisimulation_term_and_refuses_others(env, batch_data):
+    modules = _modules(env)
+    up = make_dbc_updater(modules, hidden=(16,), gamma=0.9, metric_form="code")
+    loss = up.objectives[0].loss
+    td = up.represent(batch_data.clone())
+    torch.manual_seed(11)
+    out = loss(td)
+    torch.manual_seed(11)
+    perm = torch.randperm(td.shape[0])
+    z, a, r = td["embedding"], td["action"], td["next", "reward"]
+    with torch.no_grad():
+        mu, sigma, _ = loss.transition(torch.cat([z, a], -1))
+        expected = 0.5 * bisimulation_loss_code_form(z, r, mu, sigma, perm, 0.9)
+    torch.testing.assert_close(out["loss_bisimulation"].detach(), expected)
+    with pytest.raises(ValueError, match="metric_form must be one of \\['code', 'paper'\\], got 'elementwise'"):
+        make_dbc_updater(_modules(env), hidden=(16,), metric_form="elementwise")
 
 
 def test_dbc_loss_terms_match_their_equations(env, batch_data):

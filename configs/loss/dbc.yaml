@@ -10,3 +10,4 @@ bisim_coef: 0.5
 min_std: 1.0e-4            # DBC's transition sigma floor
 representation_lr: 3.0e-4
 weight_decay: 0.01
+metric_form: paper         # eq. 4's norms; `code`: DBC's released code, per latent dimension (components/dbc.py)
