@@ -384,6 +384,13 @@ results-ch4-deepmdp-no-transition-probe: setup
 results-ch4-dbc-code-form-probe: setup
 	$(EXPERIMENT) dbc_codeform_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=dbc_cpu \
 		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.metric_form=code train.save_buffer=true
+# DBC without its bisimulation term (bisim_coef 0: its Gaussian transition on the detached next latent and its
+# reward model remain, DeepMDP's fixed-target form, which reached 100 % on TC1): whether the metric term is what
+# keeps DBC from learning, in either form.
+.PHONY: results-ch4-dbc-no-bisim-probe
+results-ch4-dbc-no-bisim-probe: setup
+	$(EXPERIMENT) dbc_nobisim_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=dbc_cpu \
+		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.bisim_coef=0.0 train.save_buffer=true
 # DrQ under SAC's protocol stays at 17 % on TC1 where sac_cpu (the same networks without augmentation) reaches 100 %.
 # Its 4 px shift is larger than the whole image signal of the hidden placement error (+-2 mm moves the board 3.1 px
 # at 64 px, results/camera_resolution/): only part-to-board offsets survive the shift. The same run with a 1 px shift.

@@ -272,6 +272,7 @@ BUDGET_RUNS: dict[str, str] = {
     "DeepMDP, SAC's protocol, no transition term": "deepmdp_notransition_realistic_l2mm_3updates",
     "DeepMDP as the paper writes it (gradient through phi(s')), SAC's protocol": "deepmdp_cpu_realistic_l2mm_3updates",
     "DBC, bisimulation term as DBC's code writes it (per latent dimension)": "dbc_codeform_realistic_l2mm_3updates",
+    "DBC without its bisimulation term (bisim_coef 0)": "dbc_nobisim_realistic_l2mm_3updates",
 }
 #: learner updates at which the budget table reads each run's rolling training success
 BUDGET_UPDATES = (1000, 2000, 4000, 6000)
