@@ -44,17 +44,25 @@ from .mvdeepmdp import GaussianMLP
 from .offpolicy_update import OffPolicyUpdater, RepresentationObjective, reward_of
 from .sac import SACModules, make_sac_updater
 
-__all__ = ["DBCLoss", "METRIC_FORMS", "bisimulation_loss", "bisimulation_loss_code_form", "make_dbc_updater"]
+__all__ = ["DBCLoss", "METRIC_FORMS", "bisimulation_loss", "bisimulation_loss_code_form", "bisimulation_terms",
+           "make_dbc_updater"]
+
+
+def bisimulation_terms(z: torch.Tensor, reward: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor,
+                       perm: torch.Tensor, gamma: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Eq. 4's two sides per pair ``j = perm[i]``: ``||z_i - z_j||_1`` and ``|r_i - r_j| + gamma W_2(i, j)``,
+    each ``[B]``; ``mu``/``sigma`` of the transition from the detached latent, ``reward [B, 1]``."""
+    z_dist = (z - z[perm]).abs().sum(-1)
+    r_dist = (reward - reward[perm]).abs().sum(-1)
+    w2 = ((mu - mu[perm]).pow(2).sum(-1) + (sigma - sigma[perm]).pow(2).sum(-1)).sqrt()
+    return z_dist, r_dist + gamma * w2
 
 
 def bisimulation_loss(z: torch.Tensor, reward: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor,
                       perm: torch.Tensor, gamma: float) -> torch.Tensor:
-    """``E_i[(||z_i - z_j||_1 - |r_i - r_j| - gamma W_2(i, j))^2]`` for ``j = perm[i]`` (module docstring);
-    ``mu``/``sigma`` of the transition from the detached latent, ``reward [B, 1]``."""
-    z_dist = (z - z[perm]).abs().sum(-1)
-    r_dist = (reward - reward[perm]).abs().sum(-1)
-    w2 = ((mu - mu[perm]).pow(2).sum(-1) + (sigma - sigma[perm]).pow(2).sum(-1)).sqrt()
-    return (z_dist - r_dist - gamma * w2).pow(2).mean()
+    """``E_i[(||z_i - z_j||_1 - |r_i - r_j| - gamma W_2(i, j))^2]`` (module docstring, :func:`bisimulation_terms`)."""
+    z_dist, target = bisimulation_terms(z, reward, mu, sigma, perm, gamma)
+    return (z_dist - target).pow(2).mean()
 
 
 def bisimulation_loss_code_form(z: torch.Tensor, reward: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor,
@@ -67,7 +75,7 @@ def bisimulation_loss_code_form(z: torch.Tensor, reward: torch.Tensor, mu: torch
 
 
 #: DBCLoss(metric_form=...): eq. 4 as the paper writes it, or DBC's released code
-METRIC_FORMS = {"paper": bisimulation_loss, "code": bisimulation_loss_code_form}
+METRIC_FORMS = ("paper", "code")
 
 
 class DBCLoss(LatentTransitionLoss):
@@ -84,11 +92,11 @@ class DBCLoss(LatentTransitionLoss):
         super().__init__()
         if not bisim_coef >= 0:
             raise ValueError(f"bisim_coef must be >= 0, got {bisim_coef}")
+        if not 0 <= gamma <= 1:
+            raise ValueError(f"gamma must be in [0, 1], got {gamma}")
         if metric_form not in METRIC_FORMS:
             raise ValueError(f"metric_form must be one of {sorted(METRIC_FORMS)}, got {metric_form!r}")
         self.metric_form = metric_form
-        if not 0 <= gamma <= 1:
-            raise ValueError(f"gamma must be in [0, 1], got {gamma}")
         self.transition = GaussianMLP(in_features=latent_dim + action_dim, latent_dim=latent_dim,
                                       hidden_sizes=hidden, min_std=min_std)
         self.reward = LatentMLP(latent_dim, 1, hidden)
@@ -108,16 +116,14 @@ class DBCLoss(LatentTransitionLoss):
         mu, sigma, _ = self.transition(za)
         loss_transition = (0.5 * ((mu - z_next) / sigma).pow(2) + sigma.log()).mean()
         loss_reward = (self.reward(mu) - reward).pow(2).mean()
-        with torch.no_grad():
-            mu_bar, sigma_bar, _ = self.transition(za.detach())
+        mu_bar, sigma_bar = mu.detach(), sigma.detach()  # the transition from zbar: same values, no graph
         perm = torch.randperm(z.shape[0], device=z.device)
-        loss_bisim = METRIC_FORMS[self.metric_form](z, reward, mu_bar, sigma_bar, perm, self.gamma)
-        with torch.no_grad():
-            w2 = ((mu_bar - mu_bar[perm]).pow(2).sum(-1) + (sigma_bar - sigma_bar[perm]).pow(2).sum(-1)).sqrt()
-            diag = {"latent_distance": (z - z[perm]).abs().sum(-1).mean(),
-                    "bisimilarity": ((reward - reward[perm]).abs().sum(-1) + self.gamma * w2).mean()}
+        z_dist, target = bisimulation_terms(z, reward, mu_bar, sigma_bar, perm, self.gamma)
+        loss_bisim = ((z_dist - target).pow(2).mean() if self.metric_form == "paper"
+                      else bisimulation_loss_code_form(z, reward, mu_bar, sigma_bar, perm, self.gamma))
         return TensorDict({"loss_bisimulation": self.bisim_coef * loss_bisim, "loss_transition": loss_transition,
-                           "loss_reward": loss_reward, **{n: v.detach() for n, v in diag.items()}}, batch_size=[])
+                           "loss_reward": loss_reward, "latent_distance": z_dist.detach().mean(),
+                           "bisimilarity": target.mean()}, batch_size=[])
 
 
 def make_dbc_updater(
@@ -135,7 +141,8 @@ def make_dbc_updater(
     """The core with :class:`DBCLoss` as objective ``"dbc"``: AdamW(``representation_lr``, ``weight_decay``) over
     the encoder (projection included) and both models (DBC steps its encoder with the critic's and the
     bisimulation gradient). ``gamma`` is SAC's discount and the bisimulation metric's; ``min_std`` DBC's sigma
-    floor (1e-4); ``metric_form`` the paper's eq. 4 or DBC's code (:data:`METRIC_FORMS`). ``**sac_kwargs``: forwarded to :func:`~peginsert.components.sac.make_sac_updater`."""
+    floor (1e-4); ``metric_form`` the paper's eq. 4 or DBC's code (:data:`METRIC_FORMS`). ``**sac_kwargs``:
+    forwarded to :func:`~peginsert.components.sac.make_sac_updater`."""
     loss = DBCLoss(latent_dim=latent_size(modules), action_dim=int(modules.action_spec.shape[-1]), hidden=hidden,
                    bisim_coef=bisim_coef, gamma=gamma, min_std=min_std, metric_form=metric_form)
     loss.set_keys(latent=modules.embedding_key)

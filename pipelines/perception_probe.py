@@ -51,7 +51,7 @@ DEAD_STD = 1e-3  # an embedding dimension whose std over the frames is under thi
 @dataclass(frozen=True)
 class ProbeVariant:
     name: str
-    cameras: tuple[str, ...]  # the camera keys it reads (): none)
+    cameras: tuple[str, ...]  # the camera keys it reads; () for none
     pose: bool
     shift_pad: int = 0  # DrQ's random shift of its cameras on every training batch (0: none)
 

@@ -231,9 +231,6 @@ def main() -> None:
         parser.error(f"--adaptation-seeds {args.adaptation_seeds} picks the runs that take the adaptation scenario: "
                      "add adaptation to --scenarios")
     runs = run_commands(args.name, args)
-
-    def missing(folder: Path, label: str) -> str:
-        return ", ".join(s for s in run_scenarios[label] if not scenario_done(folder, s)) or "every scenario"
     results = ROOT / "results" / args.name
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     evaluation_only = bool(args.methods)
@@ -256,7 +253,8 @@ def main() -> None:
         if finished(run_dir, evaluation_only):  # trained earlier, scenarios missing: what exists is kept now
             collect(run_dir, results / label)
         elif finished(results / label, evaluation_only):
-            print(f"[{args.name}] {label}: results/ holds its training but not {missing(results / label, label)}, "
+            lost = ", ".join(s for s in run_scenarios[label] if not scenario_done(results / label, s)) or "eval.csv"
+            print(f"[{args.name}] {label}: results/ holds its training but not {lost}, "
                   f"and its checkpoint is gone ({run_dir} has no finished run): it trains again, and the new "
                   f"run's files replace the committed ones as each step ends", flush=True)
         steps = [] if finished(run_dir, evaluation_only) else [cmd]
