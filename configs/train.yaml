@@ -23,6 +23,7 @@ threads: 1          # torch threads of the learner (the actor process steps the 
 progress: true
 resume: null        # a checkpoint path, or "auto": this run directory's checkpoints/last.pt if present
 init_from: null     # another run's checkpoint: start from its weights and optimizer states (fine-tuning, scripts/adapt.py)
+init_buffer: false  # with init_from: start from its replay buffer too (it must hold one: train.save_buffer=true)
 report:
   baselines_dir: outputs/baselines/part1_pcb1   # eval.csv files of `make baselines`, shown next to the agent
 

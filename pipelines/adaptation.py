@@ -5,6 +5,9 @@ trains on with the run's own hyperparameters for ``episodes`` episodes (``train.
 the run's weights and optimizer states), then evaluates test case 1 with ``trials`` trials. Two choices the thesis
 leaves open, as the replay buffer starts empty: no random exploration frames (the pre-trained policy acts from the
 first step), and learning from the first full batch (``train.learning_starts = buffer.batch_size``).
+Beyond the thesis, ``keep_source_buffer`` starts from the training run's replay buffer instead (it must have been
+saved: ``train.save_buffer=true``): the training part's transitions stay in the mix while the new part's arrive,
+as offline data does in RLPD (Ball et al. 2023), here weighted by the prioritized sampler instead of 50/50.
 
 PAD's own adaptation (:func:`pad_adapt`, reported beside the fine-tuning): no reward and no policy update, only
 :func:`peginsert.components.pad.adapt_encoder` for ``steps`` env steps on the part's test-case-1 env (another
@@ -82,9 +85,11 @@ _MISSING = object()
 
 
 def finetune_config(cfg: DictConfig, part: str, checkpoint: str | Path, episodes: int, trials: int,
-                    stop_at_full: bool = False, overrides: Sequence[str] = ()) -> DictConfig:
+                    stop_at_full: bool = False, overrides: Sequence[str] = (),
+                    keep_source_buffer: bool = False) -> DictConfig:
     """The run's config for fine-tuning on `part` (module docstring), evaluated on test case 1; with
-    `stop_at_full` it stops at the first 100 % (``WINDOW`` successes in a row) instead of after `episodes`.
+    `stop_at_full` it stops at the first 100 % (``WINDOW`` successes in a row) instead of after `episodes`;
+    with `keep_source_buffer` it starts from the checkpoint's replay buffer.
 
     `overrides` (``key=value``, dotted keys of the run's config, e.g. ``train.updates_per_batch=10``) change the
     fine-tuning's hyperparameters after the settings above; a key the run's config lacks is refused."""
@@ -98,7 +103,7 @@ def finetune_config(cfg: DictConfig, part: str, checkpoint: str | Path, episodes
         if OmegaConf.select(c, key, default=_MISSING) is _MISSING:
             raise ValueError(f"fine-tuning override {item!r}: the run's config has no key {key!r}")
     c.env.part, c.env.board = part, None
-    c.init_from, c.resume = str(checkpoint), "auto"
+    c.init_from, c.resume, c.init_buffer = str(checkpoint), "auto", bool(keep_source_buffer)
     c.train.max_episodes = int(episodes)
     c.train.stop_after_successes = WINDOW if stop_at_full else None
     c.train.learning_starts = int(c.buffer.batch_size)
@@ -110,10 +115,11 @@ def finetune_config(cfg: DictConfig, part: str, checkpoint: str | Path, episodes
 
 
 def finetune(run_dir: str | Path, part: str, out_dir: str | Path, *, episodes: int = 100, trials: int = 20,
-             stop_at_full: bool = False, overrides: Sequence[str] = (), progress: bool = False) -> dict[str, Any]:
+             stop_at_full: bool = False, overrides: Sequence[str] = (), keep_source_buffer: bool = False,
+             progress: bool = False) -> dict[str, Any]:
     """Fine-tune `run_dir` on `part` into `out_dir` (a run directory; resumable) and summarise it."""
     cfg, checkpoint = load_run_config(run_dir)
-    c = finetune_config(cfg, part, checkpoint, episodes, trials, stop_at_full, overrides)
+    c = finetune_config(cfg, part, checkpoint, episodes, trials, stop_at_full, overrides, keep_source_buffer)
     c.progress = bool(progress)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -171,15 +171,19 @@ class OffPolicyLoop:
         log.info(f"resumed from {state['path']} at env step {self.counters['env_steps']}, "
                  f"update {self.updater.num_updates}")
 
-    def initialize_from(self, path: str | Path) -> None:
+    def initialize_from(self, path: str | Path, with_buffer: bool = False) -> None:
         """Start from another run's weights and optimizer states (fine-tuning: same hyperparameters, learning
-        goes on), with this run's own counters, history and episodes starting at zero."""
+        goes on), with this run's own counters, history and episodes starting at zero. `with_buffer`: start
+        from that run's replay buffer too, so its transitions stay in the sampling mix (new ones are added
+        at the buffer's highest priority, which favours them until their TD errors are known)."""
         self._consistent = False
-        state = load_checkpoint(path, modules=self.modules, optimizers=self._optimizers(), restore_rng=False)
+        state = load_checkpoint(path, modules=self.modules, optimizers=self._optimizers(), restore_rng=False,
+                                replay_buffer=self.buffer if with_buffer else None)
         self._consistent = True
         if not pushes_weights_itself(self.collector):  # the actors act with these weights from the first batch
             self.collector.update_policy_weights_()
-        log.info(f"initialized from {state['path']} (trained {state['counters'].get('env_steps', '?')} env steps)")
+        log.info(f"initialized from {state['path']} (trained {state['counters'].get('env_steps', '?')} env steps"
+                 + (f"; its buffer: {len(self.buffer)} transitions)" if with_buffer else ")"))
 
     # --- lifetime ------------------------------------------------------------------------------------
     def close(self, failed: bool = False) -> None:

@@ -110,11 +110,12 @@ def resumed_episode_log(cfg: DictConfig, run_dir: Path) -> list[dict] | None:
 def run_and_report(cfg: DictConfig, run_dir: Path, loop: OffPolicyLoop, policy, env_kwargs: dict[str, Any]) -> dict:
     """Resume if asked, run the learner loop, evaluate `policy` on the test cases and write the report.
     The resume happens inside `loop.run()`, so a failing one shuts the actors down too. `init_from` (a
-    checkpoint of another run: fine-tuning) sets the starting weights when there is nothing to resume."""
+    checkpoint of another run: fine-tuning) sets the starting weights when there is nothing to resume, and with
+    `init_buffer` its replay buffer (configs of runs older than that key lack it: false)."""
     resume_from = resume_checkpoint(cfg, run_dir)
     init_from = cfg.get("init_from")
     if resume_from is None and init_from:
-        loop.initialize_from(init_from)
+        loop.initialize_from(init_from, with_buffer=bool(cfg.get("init_buffer", False)))
     summary = loop.run(resume_from=resume_from)
     (run_dir / "history.json").write_text(json.dumps(loop.history))
     curriculum = cfg.env.get("curriculum")

@@ -4,6 +4,7 @@
     python scripts/adapt.py RUN_DIR --parts part2 part6 --episodes 100 --trials 100
     python scripts/adapt.py RUN_DIR --below 0.9 --max-parts 2 --stop-at-full   # the chapter-4 sweep's budget
     python scripts/adapt.py RUN_DIR --parts part6 --out RUN_DIR/adaptation_utd10 -- train.updates_per_batch=10
+    python scripts/adapt.py RUN_DIR --parts part6 --keep-source-buffer --out RUN_DIR/adaptation_keep_buffer
 
 A PAD run is also adapted PAD's own way (no reward, encoder only; --pad-steps) on each part, reported beside.
 RUN_DIR holds `checkpoints/last.pt` and `.hydra/config.yaml` (and, for --below, `transfer/transferability/eval.csv`
@@ -30,6 +31,7 @@ from peginsert.pipelines.adaptation import (  # noqa: E402
     parts_below,
     write_adaptation_report,
 )
+from peginsert.pipelines.checkpoint import CheckpointError  # noqa: E402
 from peginsert.pipelines.evaluation import load_rows  # noqa: E402
 from peginsert.pipelines.offpolicy import TrainingInterrupted  # noqa: E402
 from peginsert.pipelines.transfer import load_run_config  # noqa: E402
@@ -52,6 +54,9 @@ def main(argv=None) -> int:
     p.add_argument("--stop-at-full", action="store_true",
                    help="stop fine-tuning a part at its first 100 %% (10 successes in a row) instead of after "
                         "--episodes: the same episodes-to-100 %%, a shorter curve, less compute")
+    p.add_argument("--keep-source-buffer", action="store_true",
+                   help="start from the run's replay buffer (saved with train.save_buffer=true), so the training "
+                        "part's transitions stay in the mix (beyond the thesis; default: an empty buffer)")
     p.add_argument("--trials", type=int, default=20, help="TC1 trials after fine-tuning (default 20)")
     p.add_argument("--pad-steps", type=int, default=1000,
                    help="PAD runs: env steps of PAD's reward-free encoder adaptation per part, beside the "
@@ -76,7 +81,8 @@ def main(argv=None) -> int:
         for part in parts:
             print(f"adapt: fine-tuning {args.run} on {part} ({args.episodes} episodes) -> {out / part}", flush=True)
             result = finetune(args.run, part, out / part, episodes=args.episodes, trials=args.trials,
-                              stop_at_full=args.stop_at_full, overrides=overrides, progress=not args.no_progress)
+                              stop_at_full=args.stop_at_full, overrides=overrides,
+                              keep_source_buffer=args.keep_source_buffer, progress=not args.no_progress)
             if is_pad_run(cfg) and args.pad_steps > 0:
                 done = out / part / "pad" / "summary.json"
                 print(f"adapt: PAD's reward-free adaptation on {part} ({args.pad_steps} steps)", flush=True)
@@ -84,7 +90,7 @@ def main(argv=None) -> int:
                     args.run, part, out / part / "pad", steps=args.pad_steps, trials=args.trials,
                     progress=not args.no_progress)
             results.append(result)
-    except (FileNotFoundError, KeyError, ValueError) as err:
+    except (CheckpointError, FileNotFoundError, KeyError, ValueError) as err:
         print(f"adapt: {err}", file=sys.stderr)
         return 2
     except TrainingInterrupted as stop:  # SIGTERM/SIGINT: the part's checkpoint is saved; rerunning resumes it

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
 
 from peginsert.pipelines.adaptation import (
     episodes_to_first_full,
@@ -18,6 +19,7 @@ from peginsert.pipelines.adaptation import (
     parts_below,
     rolling_success,
 )
+from peginsert.pipelines.checkpoint import load_checkpoint
 from peginsert.pipelines.evaluation import load_rows, write_csv
 from peginsert.pipelines.sac import train
 
@@ -114,6 +116,38 @@ def test_finetune_starts_from_the_trained_weights_and_stops_after_its_episodes(t
     assert [p["part"] for p in summary["parts"]] == ["part2"] and summary["parts"][0]["episodes"] == 1
     assert "| part2 | - | 1 |" in (tmp_path / "adaptation.md").read_text()
     assert (tmp_path / "adaptation.png").stat().st_size > 0
+
+
+def test_finetune_keeps_the_source_buffer_only_when_asked_and_only_if_it_was_saved(tmp_path, capsys):
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base=None):
+        cfg = compose(config_name="train", overrides=[*SMALL, "train.save_buffer=true"])
+    run = tmp_path / "run"
+    train(cfg, run)
+    source = torch.load(run / "checkpoints" / "last.pt", weights_only=True)["counters"]["env_steps"]
+    kept = finetune(run, "part2", tmp_path / "kept", episodes=1, trials=0, keep_source_buffer=True)
+    fresh = finetune(run, "part2", tmp_path / "fresh", episodes=1, trials=0)
+
+    def stored(out):  # transitions in the fine-tuned run's saved buffer
+        c = finetune_config(cfg, "part2", "x", episodes=1, trials=0)
+        buffer = instantiate(c.buffer)
+        load_checkpoint(out / "checkpoints" / "last.pt", modules={}, optimizers={}, replay_buffer=buffer,
+                        restore_rng=False)
+        return len(buffer)
+
+    assert stored(tmp_path / "kept") == source + kept["env_steps"]
+    assert stored(tmp_path / "fresh") == fresh["env_steps"]
+    # with the source's transitions the first batch is full at once: the kept run updates, the fresh one cannot
+    kept_updates = json.loads((tmp_path / "kept" / "summary.json").read_text())["updates"]
+    fresh_updates = json.loads((tmp_path / "fresh" / "summary.json").read_text())["updates"]
+    assert kept_updates > 0 and fresh_updates == 0
+
+    main = runpy.run_path(str(ROOT / "scripts" / "adapt.py"), run_name="adapt_script")["main"]
+    no_buffer = tmp_path / "no_buffer"
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base=None):
+        train(compose(config_name="train", overrides=SMALL), no_buffer)
+    assert main([str(no_buffer), "--parts", "part2", "--episodes", "1", "--trials", "0", "--keep-source-buffer",
+                 "--out", str(tmp_path / "refused"), "--no-progress"]) == 2
+    assert "was saved without a replay buffer" in capsys.readouterr().err
 
 
 def test_adapt_script_stopped_by_sigterm_exits_143_and_says_how_to_resume(trained, tmp_path, monkeypatch, capsys):
