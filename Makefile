@@ -399,6 +399,24 @@ results-ch4-dbc-no-bisim-probe: setup
 results-ch4-drq-shift1-probe: setup
 	$(EXPERIMENT) drq_shift1_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=drq_cpu \
 		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.pad_at_64=1 train.save_buffer=true
+# Beyond the thesis (issue 10: >= 95 % within 30 fine-tuning episodes where MVDeepMDP's zero-shot is < 90 %): the
+# thesis' recipe (empty buffer, training hyperparameters) against the training run's buffer kept and 10 updates per
+# rollout, FINETUNE_EPISODES each on FINETUNE_PARTS, from a chapter-4 MVDeepMDP run whose checkpoint and buffer
+# are still under outputs/ (FINETUNE_RUN). The small files go to FINETUNE_RESULTS/adaptation_<recipe>/.
+FINETUNE_RUN ?= outputs/experiments/mvdeepmdp_beta_perdim_realistic_l2mm_3updates/seed1
+FINETUNE_RESULTS ?= $(subst outputs/experiments,results,$(FINETUNE_RUN))
+FINETUNE_PARTS ?= part6
+FINETUNE_EPISODES ?= 30
+FINETUNE_RECIPES ?= thesis keep_buffer_utd10
+finetune_args_thesis =
+finetune_args_keep_buffer_utd10 = --keep-source-buffer -- train.updates_per_batch=10
+finetune_recipe = d=adaptation_$(1)_$(FINETUNE_EPISODES)ep && $(PY) scripts/adapt.py $(FINETUNE_RUN) --parts $(FINETUNE_PARTS) \
+	--episodes $(FINETUNE_EPISODES) --trials 20 --no-progress --out $(FINETUNE_RUN)/$$d $(finetune_args_$(1)) && \
+	mkdir -p $(FINETUNE_RESULTS) && (cd $(FINETUNE_RUN) && cp --parents $$d/summary.json $$d/adaptation.md \
+	$$d/adaptation.png $$d/*/episodes.csv $$d/*/eval.csv $(abspath $(FINETUNE_RESULTS))/)
+.PHONY: results-ch4-finetune-recipes
+results-ch4-finetune-recipes: setup
+	$(foreach r,$(FINETUNE_RECIPES),$(call finetune_recipe,$(r)) && ) true
 # Figs. 4.5 / 4.7 / 4.8: MVDeepMDP variants (the gPoE / none / independent member is results-ch4-mvdeepmdp),
 # each evaluated zero-shot on Table 4.2 (transferability); 3 seeds for the fusions, CH4_VARIANT_SEEDS (2) else.
 CH4_VARIANT_SEEDS ?= 0 1
