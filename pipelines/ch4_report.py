@@ -209,9 +209,14 @@ THESIS_ADAPTATION = {"part2": 30, "part6": 40}
 
 
 def load_adaptation(results_root: str | Path, experiment: str) -> dict[str, dict]:
-    """``{seed folder: adaptation/summary.json}`` of one experiment (scripts/adapt.py)."""
-    root = Path(results_root) / experiment
-    return {p.parent.parent.name: json.loads(p.read_text()) for p in sorted(root.glob("seed*/adaptation/summary.json"))}
+    """``{label: summary.json}`` of one experiment's fine-tunings (scripts/adapt.py): label ``seedN`` for the
+    thesis' recipe (``adaptation/``), ``seedN, <recipe>`` for ``adaptation_<recipe>/`` (make
+    results-ch4-finetune-recipes)."""
+    out = {}
+    for p in sorted(Path(results_root, experiment).glob("seed*/adaptation*/summary.json")):
+        recipe = p.parent.name.removeprefix("adaptation").removeprefix("_")
+        out[p.parent.parent.name + (f", {recipe}" if recipe else "")] = json.loads(p.read_text())
+    return out
 
 
 def _adaptation_section(adaptation: Mapping[str, Mapping[str, dict]], out_dir: Path) -> list[str]:
@@ -223,7 +228,9 @@ def _adaptation_section(adaptation: Mapping[str, Mapping[str, dict]], out_dir: P
     lines = ["## Test-time adaptation (Fig. 4.3)", "",
              "Fine-tuned for 100 episodes with the training hyperparameters on every Table 4.2 part under 90 % "
              "zero-shot; episodes to 100 %: first episode ending 10 consecutive successes. Thesis (MVDeepMDP): "
-             + ", ".join(f"{p}: {n} episodes" for p, n in THESIS_ADAPTATION.items()) + ".", ""]
+             + ", ".join(f"{p}: {n} episodes" for p, n in THESIS_ADAPTATION.items()) + ". A recipe after the seed is "
+             "beyond the thesis (`make results-ch4-finetune-recipes`): `thesis_30ep` the same recipe for 30 episodes, "
+             "`keep_buffer_utd10_30ep` the training run's replay buffer kept and 10 updates per rollout.", ""]
     rows = [(m, run, r, summary["zero_shot_tc1"].get(r["part"])) for m, by_run in adaptation.items()
             for run, summary in by_run.items() for r in summary["parts"]]
     if not adaptation:

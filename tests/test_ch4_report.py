@@ -58,6 +58,10 @@ def report(tmp_path_factory):
                           "successes": [0.0, 0.0] + [1.0] * 10}]}
     (root / EXPERIMENTS["DrQ"] / "seed0" / "adaptation").mkdir(parents=True)
     (root / EXPERIMENTS["DrQ"] / "seed0" / "adaptation" / "summary.json").write_text(json.dumps(adapted))
+    recipe = dict(adapted, parts=[dict(adapted["parts"][0], episodes_to_first_100=None, final_success_tc1=0.4)])
+    (root / EXPERIMENTS["DrQ"] / "seed0" / "adaptation_keep_buffer_utd10_30ep").mkdir(parents=True)
+    (root / EXPERIMENTS["DrQ"] / "seed0" / "adaptation_keep_buffer_utd10_30ep" / "summary.json").write_text(
+        json.dumps(recipe))
     for experiment, values in ((EXPERIMENTS["MVDeepMDP"], (0.05, 0.15)), (EXPERIMENTS["DrQ"], (0.4,))):
         for seed, value in enumerate(values):
             (root / experiment / f"seed{seed}" / "latents").mkdir(parents=True, exist_ok=True)
@@ -171,6 +175,7 @@ def test_adaptation_section_lists_each_adapted_part(report):
     _, out, summary = report
     text = (out / "report.md").read_text()
     assert "| DrQ | seed0 | part2 | 10 | 12 | 95 |" in text
+    assert "| DrQ | seed0, keep_buffer_utd10_30ep | part2 | 10 | not reached | 40 |" in text
     assert list(summary["adaptation"]) == ["DrQ"] and (out / "adaptation.png").stat().st_size > 0
 
 
