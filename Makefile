@@ -398,7 +398,8 @@ results-ch4-dbc-no-bisim-probe: setup
 # at 64 px, results/camera_resolution/): only part-to-board offsets survive the shift. The same run with a 1 px shift.
 .PHONY: results-ch4-drq-shift1-probe
 results-ch4-drq-shift1-probe: setup
-	$(EXPERIMENT) drq_shift1_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=drq_cpu \
+	$(EXPERIMENT) drq_shift1_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) \
+		--scenarios robustness transferability cross_domain --scenario-trials $(CH4_SCENARIO_TRIALS) -- pipeline=drq_cpu \
 		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.pad_at_64=1 train.save_buffer=true
 # Beyond the thesis (issue 10: >= 95 % within 30 fine-tuning episodes where MVDeepMDP's zero-shot is < 90 %): the
 # thesis' recipe (empty buffer, training hyperparameters) against the training run's buffer kept and 10 updates per
