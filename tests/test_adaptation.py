@@ -127,9 +127,8 @@ def test_finetune_keeps_the_source_buffer_only_when_asked_and_only_if_it_was_sav
     kept = finetune(run, "part2", tmp_path / "kept", episodes=1, trials=0, keep_source_buffer=True)
     fresh = finetune(run, "part2", tmp_path / "fresh", episodes=1, trials=0)
 
-    def stored(out):  # transitions in the fine-tuned run's saved buffer
-        c = finetune_config(cfg, "part2", "x", episodes=1, trials=0)
-        buffer = instantiate(c.buffer)
+    def stored(out):  # transitions in the fine-tuned run's saved buffer (fine-tuning keeps the run's buffer config)
+        buffer = instantiate(cfg.buffer)
         load_checkpoint(out / "checkpoints" / "last.pt", modules={}, optimizers={}, replay_buffer=buffer,
                         restore_rng=False)
         return len(buffer)
