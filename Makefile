@@ -397,11 +397,13 @@ results-ch4-dbc-no-bisim-probe: setup
 		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.bisim_coef=0.0 train.save_buffer=true
 # DrQ under SAC's protocol stays at 17 % on TC1 where sac_cpu (the same networks without augmentation) reaches 100 %.
 # Its 4 px shift is larger than the whole image signal of the hidden placement error (+-2 mm moves the board 3.1 px
-# at 64 px, results/camera_resolution/): only part-to-board offsets survive the shift. The same run with a 1 px shift.
-.PHONY: results-ch4-drq-shift1-probe
-results-ch4-drq-shift1-probe: setup
-	$(EXPERIMENT) drq_shift1_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) \
-		--scenarios robustness transferability cross_domain --scenario-trials $(CH4_SCENARIO_TRIALS) -- pipeline=drq_cpu \
+# at 64 px, results/camera_resolution/): only part-to-board offsets survive the shift. The same run with a 1 px shift
+# (DrQ: 97 % on TC1); SVEA and PAD use the same shift (27 / 33 % at 4 px): the same probe for each.
+CH4_SHIFT_METHODS := drq svea pad
+.PHONY: $(CH4_SHIFT_METHODS:%=results-ch4-%-shift1-probe)
+$(CH4_SHIFT_METHODS:%=results-ch4-%-shift1-probe): results-ch4-%-shift1-probe: setup
+	$(EXPERIMENT) $*_shift1_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) \
+		--scenarios robustness transferability cross_domain --scenario-trials $(CH4_SCENARIO_TRIALS) -- pipeline=$*_cpu \
 		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.pad_at_64=1 train.save_buffer=true
 # Beyond the thesis (issue 10: >= 95 % within 30 fine-tuning episodes where MVDeepMDP's zero-shot is < 90 %): the
 # thesis' recipe (empty buffer, training hyperparameters) against the training run's buffer kept and 10 updates per

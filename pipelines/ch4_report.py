@@ -275,6 +275,8 @@ BUDGET_RUNS: dict[str, str] = {
     "MVDeepMDP, SAC's protocol, stop-gradient ELBO": "mvdeepmdp_stopgrad_realistic_l2mm_3updates",
     "DrQ, thesis' protocol (5 mm / 15 deg, 2 updates)": "drq_cpu_realistic",
     "DrQ, SAC's protocol, 1 px shift": "drq_shift1_realistic_l2mm_3updates",
+    "SVEA, SAC's protocol, 1 px shift": "svea_shift1_realistic_l2mm_3updates",
+    "PAD, SAC's protocol, 1 px shift": "pad_shift1_realistic_l2mm_3updates",
     "MVDeepMDP, thesis' protocol (5 mm / 15 deg, 1 update, beta 1)": "mvdeepmdp_cpu_realistic",
     "DeepMDP, SAC's protocol, no transition term": "deepmdp_notransition_realistic_l2mm_3updates",
     "DeepMDP as the paper writes it (gradient through phi(s')), SAC's protocol": "deepmdp_cpu_realistic_l2mm_3updates",
