@@ -416,10 +416,9 @@ FINETUNE_EPISODES ?= 30
 FINETUNE_RECIPES ?= thesis keep_buffer_utd10
 finetune_args_thesis =
 finetune_args_keep_buffer_utd10 = --keep-source-buffer -- train.updates_per_batch=10
-finetune_recipe = d=adaptation_$(1)_$(FINETUNE_EPISODES)ep && $(PY) scripts/adapt.py $(FINETUNE_RUN) --parts $(FINETUNE_PARTS) \
-	--episodes $(FINETUNE_EPISODES) --trials 20 --no-progress --out $(FINETUNE_RUN)/$$d $(finetune_args_$(1)) && \
-	mkdir -p $(FINETUNE_RESULTS) && (cd $(FINETUNE_RUN) && cp --parents $$d/summary.json $$d/adaptation.md \
-	$$d/adaptation.png $$d/*/episodes.csv $$d/*/eval.csv $(abspath $(FINETUNE_RESULTS))/)
+finetune_recipe = $(PY) scripts/adapt.py $(FINETUNE_RUN) --parts $(FINETUNE_PARTS) --episodes $(FINETUNE_EPISODES) \
+	--trials 20 --no-progress --out $(FINETUNE_RUN)/adaptation_$(1)_$(FINETUNE_EPISODES)ep --keep-in $(FINETUNE_RESULTS) \
+	$(finetune_args_$(1))
 .PHONY: results-ch4-finetune-recipes
 results-ch4-finetune-recipes: setup
 	$(foreach r,$(FINETUNE_RECIPES),$(call finetune_recipe,$(r)) && ) true

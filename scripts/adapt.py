@@ -5,6 +5,7 @@
     python scripts/adapt.py RUN_DIR --below 0.9 --max-parts 2 --stop-at-full   # the chapter-4 sweep's budget
     python scripts/adapt.py RUN_DIR --parts part6 --out RUN_DIR/adaptation_utd10 -- train.updates_per_batch=10
     python scripts/adapt.py RUN_DIR --parts part6 --keep-source-buffer --out RUN_DIR/adaptation_keep_buffer
+    python scripts/adapt.py RUN_DIR --parts part6 --out RUN_DIR/adaptation_x --keep-in results/EXP/seed0  # + small files
 
 A PAD run is also adapted PAD's own way (no reward, encoder only; --pad-steps) on each part, reported beside.
 RUN_DIR holds `checkpoints/last.pt` and `.hydra/config.yaml` (and, for --below, `transfer/transferability/eval.csv`
@@ -33,6 +34,7 @@ from peginsert.pipelines.adaptation import (  # noqa: E402
 )
 from peginsert.pipelines.checkpoint import CheckpointError  # noqa: E402
 from peginsert.pipelines.evaluation import load_rows  # noqa: E402
+from peginsert.pipelines.kept_files import ADAPTATION_FILES, copy_matching  # noqa: E402
 from peginsert.pipelines.offpolicy import TrainingInterrupted  # noqa: E402
 from peginsert.pipelines.transfer import load_run_config  # noqa: E402
 
@@ -62,6 +64,9 @@ def main(argv=None) -> int:
                    help="PAD runs: env steps of PAD's reward-free encoder adaptation per part, beside the "
                         "fine-tuning (default 1000; 0: none)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default RUN/adaptation)")
+    p.add_argument("--keep-in", type=Path, default=None, metavar="DIR",
+                   help="when done, copy the small files of --out (tables, curves, no checkpoints) to DIR/<out's "
+                        "name>/, e.g. under results/")
     p.add_argument("--no-progress", action="store_true")
     argv = list(sys.argv[1:] if argv is None else argv)
     split = argv.index("--") if "--" in argv else len(argv)
@@ -98,6 +103,9 @@ def main(argv=None) -> int:
               file=sys.stderr, flush=True)
         return stop.exit_code
     print(write_adaptation_report(out, results, zero_shot_rates(args.run), str(cfg.pipeline.name)).read_text())
+    if args.keep_in is not None:
+        kept = copy_matching(out, args.keep_in / out.name, ADAPTATION_FILES)
+        print(f"adapt: kept {len(kept)} files in {args.keep_in / out.name}", flush=True)
     return 0
 
 

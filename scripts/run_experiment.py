@@ -37,6 +37,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
+from peginsert.pipelines.kept_files import ADAPTATION_FILES, copy_matching
+
 ROOT = Path(__file__).resolve().parents[1]
 POLL_S = 5.0  # seconds between checks on the running jobs
 KEPT_FILES = ("eval.csv", "eval.md", "eval.png", "summary.json", "report.md", "episodes.csv")
@@ -138,17 +140,10 @@ def logged_history(run_dir: Path) -> list[dict]:
 def collect(run_dir: Path, dest: Path) -> None:
     """Copy the small files of one finished run into `dest` (with its scenario tables, if any)."""
     dest.mkdir(parents=True, exist_ok=True)
-    for file in KEPT_FILES:
-        if (run_dir / file).exists():
-            shutil.copy2(run_dir / file, dest / file)
-    transfer = run_dir / "transfer"
-    adaptation, latents = run_dir / ADAPTATION, run_dir / LATENTS
-    for file in [*transfer.glob("*/eval.csv"), *transfer.glob("transfer.md"), *adaptation.glob("*/episodes.csv"),
-                 *adaptation.glob("*/eval.csv"), *adaptation.glob("*/pad/*.csv"), *adaptation.glob("*/pad/summary.json"),
-                 *adaptation.glob("summary.json"), *adaptation.glob("adaptation.*"), *latents.glob("*")]:
-        target = dest / file.relative_to(run_dir)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(file, target)
+    copy_matching(run_dir, dest, KEPT_FILES)
+    copy_matching(run_dir / "transfer", dest / "transfer", ("*/eval.csv", "transfer.md"))
+    copy_matching(run_dir / ADAPTATION, dest / ADAPTATION, ADAPTATION_FILES)
+    copy_matching(run_dir / LATENTS, dest / LATENTS, ("*",))
     config = run_dir / ".hydra" / "config.yaml"
     if config.exists():
         shutil.copy2(config, dest / "config.yaml")
