@@ -183,7 +183,7 @@ SNR_RUNS ?= outputs/experiments/mvdeepmdp_cpu_realistic/seed0 outputs/experiment
 	outputs/experiments/mvdeepmdp_mean_realistic_l2mm_3updates/seed0 \
 	outputs/experiments/mvdeepmdp_gpoe_klbalance_fixedweights_thesis/seed0 \
 	outputs/experiments/mvdeepmdp_beta_perdim_realistic_l2mm_3updates/seed0 \
-	outputs/experiments/mvdeepmdp_gpoe_beta_perdim_30k_thesis/seed0
+	outputs/experiments/mvdeepmdp_gpoe_beta_perdim_30k_thesis/seed0 outputs/experiments/mvdeepmdp_naive_realistic_ch4/seed0
 SNR_THESIS_RUNS ?= outputs/experiments/mvdeepmdp_gpoe_klbalance_fixedweights_thesis/seed0 \
 	outputs/experiments/mvdeepmdp_cpu_realistic_l2mm_3updates/seed0
 results-posterior-snr: setup
@@ -213,7 +213,7 @@ SENSITIVITY_RUNS ?= $(foreach r,sac_cpu_realistic_ch4/seed0 sac_cpu_realistic_30
 	mvdeepmdp_beta_perdim_realistic_l2mm_3updates/seed0 deepmdp_detachnext_realistic_l2mm_3updates/seed0 \
 	drq_cpu_realistic_l2mm_3updates/seed0 pad_cpu_realistic_l2mm_3updates/seed0 \
 	dbc_cpu_realistic_l2mm_3updates/seed0 svea_cpu_realistic_l2mm_3updates/seed0 drq_shift1_realistic_l2mm_3updates/seed0 \
-	mvdeepmdp_beta_perdim_realistic_l2mm_3updates/seed1,\
+	mvdeepmdp_beta_perdim_realistic_l2mm_3updates/seed1 mvdeepmdp_naive_realistic_ch4/seed0,\
 	outputs/experiments/$(r))
 SENSITIVITY_TRIALS ?= 10
 results-action-sensitivity: setup
