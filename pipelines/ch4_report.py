@@ -32,7 +32,7 @@ from peginsert.pipelines.perception_probe import xy_rmse
 from peginsert.pipelines.rliable_stats import aggregate, improvement, score_matrices
 from peginsert.pipelines.transfer import SCENARIOS, THESIS_TABLES
 
-__all__ = ["BUDGET_RUNS", "EXPERIMENTS", "TIERS", "TRAINED_ELSEWHERE", "load_adaptation", "load_histories",
+__all__ = ["BUDGET_RUNS", "EXPERIMENTS", "FUSION_VARIANTS", "TIERS", "TRAINED_ELSEWHERE", "load_adaptation", "load_histories",
            "load_method_runs", "load_separation", "ranking_verdicts", "scenario_table", "success_at_updates", "write_report"]
 
 #: thesis label -> results folder of its chapter-4 experiment (made by `make results-ch4-<label lowercased>`:
@@ -50,6 +50,12 @@ TRAINED_ELSEWHERE: dict[str, dict[str, str]] = {"cross_domain": {
     "SAC, trained on block1": "sac_cpu_realistic_ch4_block1",
     "MVDeepMDP, trained on block1": "mvdeepmdp_beta_perdim_realistic_ch4_block1",
 }}
+#: Fig. 4.5's other fusions of MVDeepMDP (`make results-ch4-fusion`; gPoE is the MVDeepMDP row): their learning
+#: curves and fine-tunings sit beside the methods' in the training-budget and Fig. 4.3 tables
+FUSION_VARIANTS: dict[str, str] = {
+    "MVDeepMDP, PoE": "mvdeepmdp_poe_realistic_ch4", "MVDeepMDP, MoE": "mvdeepmdp_moe_realistic_ch4",
+    "MVDeepMDP, naive": "mvdeepmdp_naive_realistic_ch4",
+}
 #: the thesis' ranking on transfer (§4.3): each tier above the next; the first relation is ">="
 TIERS: tuple[tuple[str, ...], ...] = (("MVDeepMDP",), ("SVEA", "DBC"), ("DeepMDP", "PAD"), ("SAC", "DrQ"))
 TIER_RELATIONS = (">=", ">", ">")
@@ -508,13 +514,13 @@ def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2
     # the README's chapter-4 block (scripts/readme_tables.py includes a results folder's table.md)
     readme_lines += [f"**{RANKING_TITLE}** (`results/chapter4/report.md`)", ""] + ranking
     (out_dir / "table.md").write_text("\n".join(readme_lines).rstrip("\n") + "\n")
-    histories = {label: h for label, e in {**experiments, **BUDGET_RUNS}.items()
+    histories = {label: h for label, e in {**experiments, **FUSION_VARIANTS, **BUDGET_RUNS}.items()
                  if (h := load_histories(results_root, e))}
     summary["budget"] = {label: {seed: {str(u): success_at_updates(h, u) for u in BUDGET_UPDATES}
                                  for seed, h in by_seed.items()} for label, by_seed in histories.items()}
     lines += _budget_section(histories) + _probe_section(results_root) + _posterior_snr_section(results_root) \
         + _occlusion_section(results_root) + _action_sensitivity_section(results_root)
-    adaptation = {m: a for m, e in experiments.items() if (a := load_adaptation(results_root, e))}
+    adaptation = {m: a for m, e in {**experiments, **FUSION_VARIANTS}.items() if (a := load_adaptation(results_root, e))}
     summary["adaptation"] = adaptation
     lines += _adaptation_section(adaptation, out_dir)
     separation = {m: v for m, e in experiments.items() if (v := load_separation(results_root, e))}

@@ -14,6 +14,7 @@ from peginsert.pipelines.action_sensitivity import write_sensitivity_rows
 from peginsert.pipelines.ch4_report import (
     BUDGET_RUNS,
     EXPERIMENTS,
+    FUSION_VARIANTS,
     TRAINED_ELSEWHERE,
     ranking_verdicts,
     scenario_table,
@@ -62,6 +63,9 @@ def report(tmp_path_factory):
     (root / EXPERIMENTS["DrQ"] / "seed0" / "adaptation_keep_buffer_utd10_30ep").mkdir(parents=True)
     (root / EXPERIMENTS["DrQ"] / "seed0" / "adaptation_keep_buffer_utd10_30ep" / "summary.json").write_text(
         json.dumps(recipe))
+    naive = root / FUSION_VARIANTS["MVDeepMDP, naive"] / "seed0" / "adaptation_thesis_30ep"
+    naive.mkdir(parents=True)
+    (naive / "summary.json").write_text(json.dumps(dict(recipe, method="mvdeepmdp_cpu")))
     for experiment, values in ((EXPERIMENTS["MVDeepMDP"], (0.05, 0.15)), (EXPERIMENTS["DrQ"], (0.4,))):
         for seed, value in enumerate(values):
             (root / experiment / f"seed{seed}" / "latents").mkdir(parents=True, exist_ok=True)
@@ -176,7 +180,8 @@ def test_adaptation_section_lists_each_adapted_part(report):
     text = (out / "report.md").read_text()
     assert "| DrQ | seed0 | part2 | 10 | 12 | 95 |" in text
     assert "| DrQ | seed0, keep_buffer_utd10_30ep | part2 | 10 | not reached | 40 |" in text
-    assert list(summary["adaptation"]) == ["DrQ"] and (out / "adaptation.png").stat().st_size > 0
+    assert "| MVDeepMDP, naive | seed0, thesis_30ep | part2 | 10 | not reached | 40 |" in text
+    assert list(summary["adaptation"]) == ["DrQ", "MVDeepMDP, naive"] and (out / "adaptation.png").stat().st_size > 0
 
 
 
