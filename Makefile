@@ -406,6 +406,14 @@ $(CH4_SHIFT_METHODS:%=results-ch4-%-shift1-probe): results-ch4-%-shift1-probe: s
 	$(EXPERIMENT) $*_shift1_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) \
 		--scenarios robustness transferability cross_domain --scenario-trials $(CH4_SCENARIO_TRIALS) -- pipeline=$*_cpu \
 		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.pad_at_64=1 train.save_buffer=true
+# SVEA at 1 px stays camera-blind (TC1 30 %, camera sensitivity 0.00) where DrQ at 1 px reads its cameras (97 %,
+# 1.37). SVEA differs from DrQ by its random-convolution copy in the critic loss (svea_beta) and by one augmented
+# copy instead of K = M = 2: the same 1 px run with svea_beta 0 (the shifted copy alone) separates the two.
+.PHONY: results-ch4-svea-noconv-probe
+results-ch4-svea-noconv-probe: setup
+	$(EXPERIMENT) svea_noconv_shift1_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- pipeline=svea_cpu \
+		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.pad_at_64=1 loss.svea_alpha=1.0 \
+		loss.svea_beta=0.0 train.save_buffer=true
 # Beyond the thesis (issue 10: >= 95 % within 30 fine-tuning episodes where MVDeepMDP's zero-shot is < 90 %): the
 # thesis' recipe (empty buffer, training hyperparameters) against the training run's buffer kept and 10 updates per
 # rollout, FINETUNE_EPISODES each on FINETUNE_PARTS, from a chapter-4 MVDeepMDP run whose checkpoint and buffer

@@ -105,4 +105,6 @@ def make_svea_updater(
     shift = make_shift(modules, pad=pad, pad_at_64=pad_at_64)
     conv = RandomConv(camera_keys(modules))  # the observation only: the next observation feeds the target
     views = [CriticView(None, weight=alpha, target=True), CriticView(conv, weight=beta, target=False)]
+    if beta == 0:  # the shifted copy alone (an ablation): skip the encoder pass a zero weight would throw away
+        views = views[:1]
     return make_sac_updater(modules, augmentation=shift, critic_views=views, **sac_kwargs)

@@ -283,6 +283,7 @@ BUDGET_RUNS: dict[str, str] = {
     "DrQ, SAC's protocol, 1 px shift": "drq_shift1_realistic_l2mm_3updates",
     "SVEA, SAC's protocol, 1 px shift": "svea_shift1_realistic_l2mm_3updates",
     "PAD, SAC's protocol, 1 px shift": "pad_shift1_realistic_l2mm_3updates",
+    "SVEA, SAC's protocol, 1 px shift, no random-conv copy (svea_beta 0)": "svea_noconv_shift1_realistic_l2mm_3updates",
     "MVDeepMDP, thesis' protocol (5 mm / 15 deg, 1 update, beta 1)": "mvdeepmdp_cpu_realistic",
     "DeepMDP, SAC's protocol, no transition term": "deepmdp_notransition_realistic_l2mm_3updates",
     "DeepMDP as the paper writes it (gradient through phi(s')), SAC's protocol": "deepmdp_cpu_realistic_l2mm_3updates",

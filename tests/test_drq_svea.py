@@ -139,6 +139,9 @@ def test_svea_conv_view_reaches_the_critic_not_the_target(env, batch_data):
     assert calls == ["transition"]  # only the clean view is represented with its next step (the target)
     with pytest.raises(ValueError, match="svea_alpha"):
         make_svea_updater(_modules(env), svea_alpha=-1.0)
+    shifted_only = make_svea_updater(_modules(env), pad=2, svea_alpha=1.0, svea_beta=0.0)
+    assert [(v.weight, v.target, v.augmentation) for v in shifted_only.critic_views] == [(1.0, True, None)]
+    assert torch.isfinite(torch.as_tensor(shifted_only.update(batch_data.clone())["loss_qvalue"]))
 
 
 def test_random_conv_is_a_per_sample_sigmoid_convolution():
