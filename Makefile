@@ -450,19 +450,18 @@ results-ch4-state-processing: setup
 	for p in concat symlog; do \
 		$(call ch4_variant,mvdeepmdp_$${p}_realistic_ch4,$(CH4_VARIANT_SEEDS),state_processing=$$p) || exit 1; done
 # The figures from the committed results (Figs. 4.5/4.7/4.8 curves: rolling training success; bars: Table 4.2
-# zero-shot; Fig. 4.6: t-SNE + part silhouette of the fusions' and DeepMDP's latents, one panel per seed).
-FIG4_6_LATENTS = $(wildcard $(foreach r,mvdeepmdp_beta_perdim_realistic_l2mm_3updates mvdeepmdp_poe_realistic_ch4 \
-	mvdeepmdp_moe_realistic_ch4 mvdeepmdp_naive_realistic_ch4 deepmdp_detachnext_realistic_l2mm_3updates,results/$(r)/seed*/latents/latents_*.npz))
+# zero-shot; Fig. 4.6: t-SNE + part silhouette of the fusions' and DeepMDP's latents, one panel per seed). Each
+# figure takes the variants that results/ holds so far (the gPoE / none / independent member is the MVDeepMDP row).
+CH4_GPOE := mvdeepmdp_beta_perdim_realistic_l2mm_3updates
+ch4_results = $(wildcard $(addprefix results/,$(CH4_GPOE) $(1)))
+ch4_figure = $(if $(word 2,$(call ch4_results,$(1))),$(PY) scripts/fusion_report.py $(call ch4_results,$(1)) \
+	--group-by $(2) --max-env-steps 20000 --out results/chapter4/$(3),echo "$(3): no variant beside gPoE in results/ yet")
+FIG4_6_LATENTS = $(wildcard $(foreach r,$(CH4_GPOE) mvdeepmdp_poe_realistic_ch4 mvdeepmdp_moe_realistic_ch4 \
+	mvdeepmdp_naive_realistic_ch4 deepmdp_detachnext_realistic_l2mm_3updates,results/$(r)/seed*/latents/latents_*.npz))
 results-ch4-figures: setup
-	$(PY) scripts/fusion_report.py results/mvdeepmdp_beta_perdim_realistic_l2mm_3updates results/mvdeepmdp_poe_realistic_ch4 \
-		results/mvdeepmdp_moe_realistic_ch4 results/mvdeepmdp_naive_realistic_ch4 --group-by fusion \
-		--max-env-steps 20000 --out results/chapter4/fig4_5
-	$(PY) scripts/fusion_report.py results/mvdeepmdp_beta_perdim_realistic_l2mm_3updates results/mvdeepmdp_no_reward_realistic_ch4 \
-		results/mvdeepmdp_no_views_realistic_ch4 results/mvdeepmdp_no_joint_gpoe_realistic_ch4 --group-by ablation \
-		--max-env-steps 20000 --out results/chapter4/fig4_7
-	$(PY) scripts/fusion_report.py results/mvdeepmdp_beta_perdim_realistic_l2mm_3updates results/mvdeepmdp_concat_realistic_ch4 \
-		results/mvdeepmdp_symlog_realistic_ch4 --group-by state_processing --max-env-steps 20000 \
-		--out results/chapter4/fig4_8
+	$(call ch4_figure,$(foreach f,poe moe naive,mvdeepmdp_$(f)_realistic_ch4),fusion,fig4_5)
+	$(call ch4_figure,$(foreach a,no_reward no_views no_joint_gpoe,mvdeepmdp_$(a)_realistic_ch4),ablation,fig4_7)
+	$(call ch4_figure,$(foreach p,concat symlog,mvdeepmdp_$(p)_realistic_ch4),state_processing,fig4_8)
 	if [ -n "$(FIG4_6_LATENTS)" ]; then $(PY) scripts/dump_latents.py $(FIG4_6_LATENTS) --out results/chapter4/fig4_6; fi
 results-ch4-train: $(CH4_METHODS:%=results-ch4-%) results-ch4-mvdeepmdp
 # Tables 4.1-4.3, rliable intervals and the ranking verdicts from whatever results/ holds.

@@ -183,8 +183,8 @@ def _aggregate(rows: list[tuple[str, dict]], reps: int, seed: int) -> tuple[dict
 
 TEST_CASE_INTRO = "Success rate [%], mean [min-max] over seeds; last column: the >= 80 % on TC1 check of issue 10."
 PROBE_TEST_CASE_INTRO = ("Runs beside the methods, evaluated after training, same layout: the chapter-3 SAC "
-                         "trainings and the probes of the shortfall, each a method with one setting changed (its "
-                         "Makefile target says which); their curves are in the report's training-budget table.")
+                         "trainings, Fig. 4.5's other fusions of MVDeepMDP and the probes of the shortfall, each a method with "
+                         "one setting changed (its Makefile target says which); their curves are in the report's training-budget table.")
 
 
 TEST_CASE_TITLE = "Training part (part1 / pcb1), 7 test cases"
@@ -462,7 +462,7 @@ def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2
         status = ("missing: run `make results-ch4-" + m.lower() + "`" if n == 0 else
                   f"{n} of {MIN_SEEDS} seeds" if n < MIN_SEEDS else "complete")
         lines.append(f"| {m} | `results/{e}` | {n} | {status} |")
-    probe_runs = {label: r for label, e in BUDGET_RUNS.items()
+    probe_runs = {label: r for label, e in {**FUSION_VARIANTS, **BUDGET_RUNS}.items()
                   if label not in experiments and (r := load_method_runs(results_root, e))}
 
     def test_cases(heading: Callable[[str], str]) -> list[str]:

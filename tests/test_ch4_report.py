@@ -78,6 +78,8 @@ def report(tmp_path_factory):
     # an evaluated probe (its 7 test cases) and one that only has a curve
     probe_run = root / BUDGET_RUNS["DeepMDP, SAC's protocol, no transition term"] / "seed0"
     write_csv([_row("deepmdp_cpu", "part1", "pcb1", 0.95, 0, tc=tc) for tc in range(1, 8)], probe_run / "eval.csv")
+    write_csv([_row("mvdeepmdp_cpu", "part1", "pcb1", 0.85, 0, tc=tc) for tc in range(1, 8)],
+              root / FUSION_VARIANTS["MVDeepMDP, naive"] / "seed0" / "eval.csv")
     for experiment, rows in curves.items():
         (root / experiment / "seed0").mkdir(parents=True, exist_ok=True)
         (root / experiment / "seed0" / "history.csv").write_text(
@@ -126,7 +128,7 @@ def test_tables_show_mean_and_range_over_seeds_beside_the_thesis(report):
 
 def test_test_case_section_checks_tc1_at_80_percent(report):
     text = (report[1] / "report.md").read_text()
-    assert "| MVDeepMDP | 3 | 90 [80-100] |" in text and text.count("| pass |") == 2  # and the evaluated probe
+    assert "| MVDeepMDP | 3 | 90 [80-100] |" in text and text.count("| pass |") == 3  # and the probe, the fusion
     assert "| DrQ | 2 | 15 [10-20] |" in text and "FAIL (15 %)" in text
 
 
@@ -243,6 +245,7 @@ def test_probes_with_an_evaluation_get_their_test_cases_in_the_report_and_the_re
     text, table = (out / "report.md").read_text(), (out / "table.md").read_text()
     row = "| DeepMDP, SAC's protocol, no transition term | 1 | " + " | ".join(["95"] * 7) + " | pass |"
     assert row in text and row in table
+    assert "| MVDeepMDP, naive | 1 | " + " | ".join(["85"] * 7) + " | pass |" in table  # Fig. 4.5's variant
     assert "| SAC, chapter-3 runs | 1 |" not in text  # a curve alone is no evaluated probe
     # the README table holds the method and probe tables, headings turned to bold lines, no plots
     assert "| MVDeepMDP | 3 | 90 [80-100] |" in table and "**Training part (part1 / pcb1), 7 test cases**" in table
