@@ -415,19 +415,25 @@ results-ch4-svea-noconv-probe: setup
 		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.pad_at_64=1 loss.svea_alpha=1.0 \
 		loss.svea_beta=0.0 train.save_buffer=true
 # Beyond the thesis (issue 10: >= 95 % within 30 fine-tuning episodes where MVDeepMDP's zero-shot is < 90 %): the
-# thesis' recipe (empty buffer, training hyperparameters) against the training run's buffer kept and 10 updates per
-# rollout, FINETUNE_EPISODES each on FINETUNE_PARTS, from a chapter-4 MVDeepMDP run whose checkpoint and buffer
-# are still under outputs/ (FINETUNE_RUN). The small files go to FINETUNE_RESULTS/adaptation_<recipe>/.
+# thesis' recipe (empty buffer, training hyperparameters) against three others, FINETUNE_EPISODES each on
+# FINETUNE_PARTS, from a chapter-4 MVDeepMDP run whose checkpoint and buffer are still under outputs/ (FINETUNE_RUN):
+# keep_buffer_utd10 the training run's buffer kept and 10 updates per rollout; utd10 and mix_buffer each one of
+# its changes (mix_buffer: RLPD's symmetric sampling, half of every batch from the training buffer kept apart, so
+# the new part's transitions are not a vanishing share of 20k old ones). The small files go to
+# FINETUNE_RESULTS/adaptation_<recipe>_<episodes>ep/; a recipe whose summary.json is there is skipped.
 FINETUNE_RUN ?= outputs/experiments/mvdeepmdp_beta_perdim_realistic_l2mm_3updates/seed1
 FINETUNE_RESULTS ?= $(subst outputs/experiments,results,$(FINETUNE_RUN))
 FINETUNE_PARTS ?= part6
 FINETUNE_EPISODES ?= 30
-FINETUNE_RECIPES ?= thesis keep_buffer_utd10
+FINETUNE_RECIPES ?= thesis keep_buffer_utd10 utd10 mix_buffer
 finetune_args_thesis =
 finetune_args_keep_buffer_utd10 = --keep-source-buffer -- train.updates_per_batch=10
-finetune_recipe = $(PY) scripts/adapt.py $(FINETUNE_RUN) --parts $(FINETUNE_PARTS) --episodes $(FINETUNE_EPISODES) \
+finetune_args_utd10 = -- train.updates_per_batch=10
+finetune_args_mix_buffer = --mix-source-buffer 0.5
+finetune_recipe = (test -f $(FINETUNE_RESULTS)/adaptation_$(1)_$(FINETUNE_EPISODES)ep/summary.json || \
+	$(PY) scripts/adapt.py $(FINETUNE_RUN) --parts $(FINETUNE_PARTS) --episodes $(FINETUNE_EPISODES) \
 	--trials 20 --no-progress --out $(FINETUNE_RUN)/adaptation_$(1)_$(FINETUNE_EPISODES)ep --keep-in $(FINETUNE_RESULTS) \
-	$(finetune_args_$(1))
+	$(finetune_args_$(1)))
 .PHONY: results-ch4-finetune-recipes
 results-ch4-finetune-recipes: setup
 	$(foreach r,$(FINETUNE_RECIPES),$(call finetune_recipe,$(r)) && ) true

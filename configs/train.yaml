@@ -24,6 +24,7 @@ progress: true
 resume: null        # a checkpoint path, or "auto": this run directory's checkpoints/last.pt if present
 init_from: null     # another run's checkpoint: start from its weights and optimizer states (fine-tuning, scripts/adapt.py)
 init_buffer: false  # with init_from: start from its replay buffer too (it must hold one: train.save_buffer=true)
+init_buffer_fraction: null  # with init_from, instead: that buffer kept apart, this share of every batch (RLPD: 0.5)
 report:
   baselines_dir: outputs/baselines/part1_pcb1   # eval.csv files of `make baselines`, shown next to the agent
 

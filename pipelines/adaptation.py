@@ -7,7 +7,8 @@ leaves open, as the replay buffer starts empty: no random exploration frames (th
 first step), and learning from the first full batch (``train.learning_starts = buffer.batch_size``).
 Beyond the thesis, ``keep_source_buffer`` starts from the training run's replay buffer instead (it must have been
 saved: ``train.save_buffer=true``): the training part's transitions stay in the mix while the new part's arrive,
-as offline data does in RLPD (Ball et al. 2023), here weighted by the prioritized sampler instead of 50/50.
+as offline data does in RLPD (Ball et al. 2023), here weighted by the prioritized sampler instead of 50/50;
+``source_fraction`` keeps that buffer apart instead, a fixed share of every batch (RLPD's symmetric sampling: 0.5).
 
 PAD's own adaptation (:func:`pad_adapt`, reported beside the fine-tuning): no reward and no policy update, only
 :func:`peginsert.components.pad.adapt_encoder` for ``steps`` env steps on the part's test-case-1 env (another
@@ -86,15 +87,19 @@ _MISSING = object()
 
 def finetune_config(cfg: DictConfig, part: str, checkpoint: str | Path, episodes: int, trials: int,
                     stop_at_full: bool = False, overrides: Sequence[str] = (),
-                    keep_source_buffer: bool = False) -> DictConfig:
+                    keep_source_buffer: bool = False, source_fraction: float | None = None) -> DictConfig:
     """The run's config for fine-tuning on `part` (module docstring), evaluated on test case 1; with
     `stop_at_full` it stops at the first 100 % (``WINDOW`` successes in a row) instead of after `episodes`;
-    with `keep_source_buffer` it starts from the checkpoint's replay buffer.
+    with `keep_source_buffer` it starts from the checkpoint's replay buffer; with `source_fraction` that share of
+    every batch comes from the checkpoint's buffer, kept apart, the rest from the new part's.
 
     `overrides` (``key=value``, dotted keys of the run's config, e.g. ``train.updates_per_batch=10``) change the
     fine-tuning's hyperparameters after the settings above; a key the run's config lacks is refused."""
     if episodes < 1 or trials < 0:
         raise ValueError(f"need episodes >= 1 and trials >= 0, got {episodes}, {trials}")
+    if source_fraction is not None and (keep_source_buffer or not 0.0 < source_fraction < 1.0):
+        raise ValueError(f"source_fraction is a share of each batch in (0, 1), exclusive of keep_source_buffer; got "
+                         f"{source_fraction!r} with keep_source_buffer={keep_source_buffer}")
     c = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
     for item in overrides:
         key, sep, _ = str(item).partition("=")
@@ -104,9 +109,12 @@ def finetune_config(cfg: DictConfig, part: str, checkpoint: str | Path, episodes
             raise ValueError(f"fine-tuning override {item!r}: the run's config has no key {key!r}")
     c.env.part, c.env.board = part, None
     c.init_from, c.resume, c.init_buffer = str(checkpoint), "auto", bool(keep_source_buffer)
+    c.init_buffer_fraction = None if source_fraction is None else float(source_fraction)
     c.train.max_episodes = int(episodes)
     c.train.stop_after_successes = WINDOW if stop_at_full else None
-    c.train.learning_starts = int(c.buffer.batch_size)
+    # the first full batch: with a source buffer mixed in, the new part's share of it
+    c.train.learning_starts = int(c.buffer.batch_size) - (0 if source_fraction is None else
+                                                          round(float(source_fraction) * int(c.buffer.batch_size)))
     c.collector.init_random_frames = 0
     c.eval.test_cases, c.eval.trials, c.eval.parts, c.eval.boards = [1], int(trials), None, None
     c.eval.record_video = False
@@ -116,10 +124,11 @@ def finetune_config(cfg: DictConfig, part: str, checkpoint: str | Path, episodes
 
 def finetune(run_dir: str | Path, part: str, out_dir: str | Path, *, episodes: int = 100, trials: int = 20,
              stop_at_full: bool = False, overrides: Sequence[str] = (), keep_source_buffer: bool = False,
-             progress: bool = False) -> dict[str, Any]:
+             source_fraction: float | None = None, progress: bool = False) -> dict[str, Any]:
     """Fine-tune `run_dir` on `part` into `out_dir` (a run directory; resumable) and summarise it."""
     cfg, checkpoint = load_run_config(run_dir)
-    c = finetune_config(cfg, part, checkpoint, episodes, trials, stop_at_full, overrides, keep_source_buffer)
+    c = finetune_config(cfg, part, checkpoint, episodes, trials, stop_at_full, overrides, keep_source_buffer,
+                        source_fraction)
     c.progress = bool(progress)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -236,7 +236,9 @@ def _adaptation_section(adaptation: Mapping[str, Mapping[str, dict]], out_dir: P
              "zero-shot; episodes to 100 %: first episode ending 10 consecutive successes. Thesis (MVDeepMDP): "
              + ", ".join(f"{p}: {n} episodes" for p, n in THESIS_ADAPTATION.items()) + ". A recipe after the seed is "
              "beyond the thesis (`make results-ch4-finetune-recipes`): `thesis_30ep` the same recipe for 30 episodes, "
-             "`keep_buffer_utd10_30ep` the training run's replay buffer kept and 10 updates per rollout.", ""]
+             "`keep_buffer_utd10_30ep` the training run's replay buffer kept and 10 updates per rollout, `utd10_30ep` "
+             "the 10 updates alone, `mix_buffer_30ep` half of every batch from the training buffer kept apart (RLPD's "
+             "symmetric sampling).", ""]
     rows = [(m, run, r, summary["zero_shot_tc1"].get(r["part"])) for m, by_run in adaptation.items()
             for run, summary in by_run.items() for r in summary["parts"]]
     if not adaptation:

@@ -4,6 +4,7 @@
         store it in the prioritized buffer (frame-once)
         once the buffer holds `learning_starts` transitions: `updates_per_batch` updates, each
             sample -> updater.update(batch) -> priorities from the TD error
+            (with a source buffer mixed in: part of each batch from it, the rest from this run's)
         push the new policy weights to the actors (RayCollector: to the actor that delivered the batch, by
             the collector itself when the learner asks for the next one)
         log (tqdm + TorchRL loggers), checkpoint, stop at `total_env_steps` (or at `max_episodes` episodes, or after `stop_after_successes` successes in a row)
@@ -138,6 +139,9 @@ class OffPolicyLoop:
         self._interruptible = False  # waiting on the actors: a signal may interrupt at once
         self._consistent = True  # False while a resume is half done: such a state must not be saved
         self._saved_at: tuple | None = None
+        self.source_buffer = None  # mix_in_buffer(): another run's transitions, a fixed share of every batch
+        self._source_from: Path | None = None
+        self._source_batch = 0
 
     # --- checkpoints --------------------------------------------------------------------------------
     @property
@@ -184,6 +188,46 @@ class OffPolicyLoop:
             self.collector.update_policy_weights_()
         log.info(f"initialized from {state['path']} (trained {state['counters'].get('env_steps', '?')} env steps"
                  + (f"; its buffer: {len(self.buffer)} transitions)" if with_buffer else ")"))
+
+    def mix_in_buffer(self, path: str | Path, buffer, fraction: float) -> None:
+        """Beyond the thesis, RLPD's symmetric sampling (Ball et al. 2023, 50/50): `buffer` (empty, built like this
+        run's) is filled with the replay buffer of checkpoint `path` when `run()` starts (so a failing load shuts
+        the actors down) and kept apart, never written to; every batch then takes ``round(fraction * B)``
+        transitions from it and the rest from this run's own buffer, whose size alone counts for
+        `learning_starts`. The source is not in this run's checkpoints: a resume reloads it from `path`."""
+        batch = int(self.buffer.batch_size)
+        n_source = round(float(fraction) * batch)
+        if not 0.0 < float(fraction) < 1.0 or not 0 < n_source < batch:
+            raise ValueError(f"the source buffer's share of each batch must leave both buffers at least one of "
+                             f"the {batch} transitions, i.e. lie in (0, 1); got {fraction!r}")
+        self.source_buffer, self._source_from, self._source_batch = buffer, Path(path), n_source
+
+    def _load_source_buffer(self) -> None:
+        load_checkpoint(self._source_from, modules={}, optimizers={}, replay_buffer=self.source_buffer,
+                        restore_rng=False)
+        if len(self.source_buffer) < self._source_batch:
+            raise ValueError(f"the replay buffer of {self._source_from} holds {len(self.source_buffer)} transitions, "
+                             f"fewer than its share of each batch ({self._source_batch})")
+        log.info(f"mixing {len(self.source_buffer)} transitions of {self._source_from}'s buffer in: "
+                 f"{self._source_batch} of every {int(self.buffer.batch_size)} sampled")
+
+    def _sample(self):
+        if self.source_buffer is None:
+            return self.buffer.sample()
+        # the two buffers' frame-once sampling rebuilds each next frame from its own storage, so each samples
+        # its share and the halves are concatenated (TorchRL's ReplayBufferEnsemble samples the members'
+        # storages directly, without that step)
+        own = int(self.buffer.batch_size) - self._source_batch
+        with warnings.catch_warnings():  # each buffer keeps its full batch size; its share is asked for here
+            warnings.filterwarnings("ignore", message="Got conflicting batch_sizes", category=UserWarning)
+            return torch.cat([self.source_buffer.sample(self._source_batch), self.buffer.sample(own)])
+
+    def _update_priority(self, batch) -> None:
+        if self.source_buffer is None:
+            self.buffer.update_tensordict_priority(batch)
+            return
+        self.source_buffer.update_tensordict_priority(batch[:self._source_batch])
+        self.buffer.update_tensordict_priority(batch[self._source_batch:])
 
     # --- lifetime ------------------------------------------------------------------------------------
     def close(self, failed: bool = False) -> None:
@@ -315,6 +359,8 @@ class OffPolicyLoop:
         try:
             with self._stop_signals_handled():
                 try:
+                    if self._source_from is not None:
+                        self._load_source_buffer()
                     if resume_from is not None:
                         self.resume(resume_from)
                     self._train()
@@ -357,7 +403,7 @@ class OffPolicyLoop:
                     t0 = time.time()
                     for _ in range(self.updates_per_batch):
                         self._check_stop()
-                        batch = self.buffer.sample()
+                        batch = self._sample()
                         try:
                             out = self.updater.update(batch)
                         except FloatingPointError as err:
@@ -366,7 +412,7 @@ class OffPolicyLoop:
                         for key, value in out.items():
                             if isinstance(value, float):
                                 stats[key].append(value)
-                        self.buffer.update_tensordict_priority(batch)
+                        self._update_priority(batch)
                         self.counters["updates"] += 1
                         session_updates += 1
                     update_time += time.time() - t0

@@ -5,6 +5,7 @@
     python scripts/adapt.py RUN_DIR --below 0.9 --max-parts 2 --stop-at-full   # the chapter-4 sweep's budget
     python scripts/adapt.py RUN_DIR --parts part6 --out RUN_DIR/adaptation_utd10 -- train.updates_per_batch=10
     python scripts/adapt.py RUN_DIR --parts part6 --keep-source-buffer --out RUN_DIR/adaptation_keep_buffer
+    python scripts/adapt.py RUN_DIR --parts part6 --mix-source-buffer 0.5 --out RUN_DIR/adaptation_mix_buffer
     python scripts/adapt.py RUN_DIR --parts part6 --out RUN_DIR/adaptation_x --keep-in results/EXP/seed0  # + small files
 
 A PAD run is also adapted PAD's own way (no reward, encoder only; --pad-steps) on each part, reported beside.
@@ -59,6 +60,9 @@ def main(argv=None) -> int:
     p.add_argument("--keep-source-buffer", action="store_true",
                    help="start from the run's replay buffer (saved with train.save_buffer=true), so the training "
                         "part's transitions stay in the mix (beyond the thesis; default: an empty buffer)")
+    p.add_argument("--mix-source-buffer", type=float, default=None, metavar="FRACTION",
+                   help="keep the run's replay buffer apart and draw this share of every batch from it, the rest "
+                        "from the new part's (RLPD's symmetric sampling: 0.5; beyond the thesis)")
     p.add_argument("--trials", type=int, default=20, help="TC1 trials after fine-tuning (default 20)")
     p.add_argument("--pad-steps", type=int, default=1000,
                    help="PAD runs: env steps of PAD's reward-free encoder adaptation per part, beside the "
@@ -74,6 +78,9 @@ def main(argv=None) -> int:
     overrides = argv[split + 1:]
     if args.episodes < 1 or args.trials < 0:
         p.error(f"need --episodes >= 1 and --trials >= 0, got {args.episodes}, {args.trials}")
+    if args.mix_source_buffer is not None and (args.keep_source_buffer or not 0.0 < args.mix_source_buffer < 1.0):
+        p.error(f"--mix-source-buffer is a share in (0, 1) and excludes --keep-source-buffer, got "
+                f"{args.mix_source_buffer}")
     if args.below is not None and not 0.0 < args.below <= 1.0:
         p.error(f"--below is a success rate in (0, 1], got {args.below}")
     if args.max_parts is not None and (args.below is None or args.max_parts < 1):
@@ -87,7 +94,8 @@ def main(argv=None) -> int:
             print(f"adapt: fine-tuning {args.run} on {part} ({args.episodes} episodes) -> {out / part}", flush=True)
             result = finetune(args.run, part, out / part, episodes=args.episodes, trials=args.trials,
                               stop_at_full=args.stop_at_full, overrides=overrides,
-                              keep_source_buffer=args.keep_source_buffer, progress=not args.no_progress)
+                              keep_source_buffer=args.keep_source_buffer, source_fraction=args.mix_source_buffer,
+                              progress=not args.no_progress)
             if is_pad_run(cfg) and args.pad_steps > 0:
                 done = out / part / "pad" / "summary.json"
                 print(f"adapt: PAD's reward-free adaptation on {part} ({args.pad_steps} steps)", flush=True)
