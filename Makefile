@@ -183,7 +183,8 @@ SNR_RUNS ?= outputs/experiments/mvdeepmdp_cpu_realistic/seed0 outputs/experiment
 	outputs/experiments/mvdeepmdp_mean_realistic_l2mm_3updates/seed0 \
 	outputs/experiments/mvdeepmdp_gpoe_klbalance_fixedweights_thesis/seed0 \
 	outputs/experiments/mvdeepmdp_beta_perdim_realistic_l2mm_3updates/seed0 \
-	outputs/experiments/mvdeepmdp_gpoe_beta_perdim_30k_thesis/seed0 outputs/experiments/mvdeepmdp_naive_realistic_ch4/seed0
+	outputs/experiments/mvdeepmdp_gpoe_beta_perdim_30k_thesis/seed0 outputs/experiments/mvdeepmdp_naive_realistic_ch4/seed0 \
+	outputs/experiments/mvdeepmdp_naive_realistic_ch4/seed1
 SNR_THESIS_RUNS ?= outputs/experiments/mvdeepmdp_gpoe_klbalance_fixedweights_thesis/seed0 \
 	outputs/experiments/mvdeepmdp_cpu_realistic_l2mm_3updates/seed0
 results-posterior-snr: setup
@@ -214,7 +215,8 @@ SENSITIVITY_RUNS ?= $(foreach r,sac_cpu_realistic_ch4/seed0 sac_cpu_realistic_30
 	drq_cpu_realistic_l2mm_3updates/seed0 pad_cpu_realistic_l2mm_3updates/seed0 \
 	dbc_cpu_realistic_l2mm_3updates/seed0 svea_cpu_realistic_l2mm_3updates/seed0 drq_shift1_realistic_l2mm_3updates/seed0 \
 	mvdeepmdp_beta_perdim_realistic_l2mm_3updates/seed1 mvdeepmdp_naive_realistic_ch4/seed0 \
-	svea_shift1_realistic_l2mm_3updates/seed0,\
+	svea_shift1_realistic_l2mm_3updates/seed0 dbc_nobisim_realistic_l2mm_3updates/seed0 \
+	mvdeepmdp_naive_realistic_ch4/seed1,\
 	outputs/experiments/$(r))
 SENSITIVITY_TRIALS ?= 10
 results-action-sensitivity: setup
