@@ -51,11 +51,17 @@ class SpatialSoftmax(nn.Module):
         super().__init__()
         if temperature <= 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
+        self.initial_temperature = float(temperature)
         log_t = torch.tensor(math.log(temperature), dtype=torch.float32)
         if learnable_temperature:
             self.log_temperature = nn.Parameter(log_t)
         else:
             self.register_buffer("log_temperature", log_t)
+
+    def reset_parameters(self) -> None:
+        """Back to the initial temperature (as every torch layer's ``reset_parameters`` goes back to its init)."""
+        with torch.no_grad():
+            self.log_temperature.fill_(math.log(self.initial_temperature))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         *lead, c, h, w = x.shape

@@ -96,6 +96,15 @@ def test_spatial_softmax_uniform_input_is_image_centre_and_size_one_axis_maps_to
     assert (out[:, 1::2] == 0).all() and out[:, 0::2].abs().max() > 0
 
 
+def test_spatial_softmax_reset_parameters_restores_its_initial_temperature():
+    for learnable in (True, False):
+        layer = SpatialSoftmax(temperature=0.3, learnable_temperature=learnable)
+        with torch.no_grad():
+            layer.log_temperature.fill_(2.0)  # as training moves it
+        layer.reset_parameters()
+        assert layer.log_temperature.exp().item() == pytest.approx(0.3)
+
+
 @pytest.mark.parametrize("temperature", [1.0, 0.3])
 def test_spatial_softmax_matches_numpy(temperature):
     g = torch.Generator().manual_seed(0)

@@ -18,6 +18,7 @@ from peginsert.pipelines.perception_probe import (
     load_or_collect,
     pose_floor,
     posterior_snr,
+    reinitialized,
     train_probe,
 )
 
@@ -198,3 +199,17 @@ def test_resume_keeps_the_posterior_snr_rows_of_runs_not_measured_again(tmp_path
         assert [(r["run"], r["mean_spread"]) for r in csv.DictReader(f)][3::3] == [("bb", "8.0"), ("a", "6.0")]
     with pytest.raises(ValueError, match=r"its \['seed'\] differ"):
         probe.run(tmp_path, snr={"c": "run_c"}, resume=True, seed=1, **dict(common, frames=None))
+
+
+def test_the_untrained_reference_resets_every_layer_the_spatial_softmax_temperature_included():
+    from peginsert.components.encoders import SpatialSoftmax
+
+    trained = nn.Sequential(nn.Conv2d(3, 4, 3), SpatialSoftmax(temperature=0.5))
+    with torch.no_grad():
+        trained[1].log_temperature.fill_(1.0)  # a trained run's temperature
+    fresh = reinitialized({"camera_0": trained}, seed=0)["camera_0"]
+    assert fresh[1].log_temperature.exp().item() == pytest.approx(0.5)
+    assert trained[1].log_temperature.item() == 1.0  # the run's own encoder is untouched
+    again = reinitialized({"camera_0": trained}, seed=0)["camera_0"]
+    for a, b in zip(fresh.parameters(), again.parameters()):  # the same seed: the same untrained copy
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
