@@ -169,7 +169,8 @@ PROBE_RUNS ?= outputs/experiments/drq_cpu_realistic/seed0 outputs/experiments/mv
 	outputs/experiments/mvdeepmdp_cpu_realistic_l2mm_3updates/seed0 outputs/experiments/sac_cpu_realistic_30k/seed1 \
 	outputs/experiments/mvdeepmdp_beta_perdim_realistic_l2mm_3updates/seed0 \
 	outputs/experiments/deepmdp_detachnext_realistic_l2mm_3updates/seed0 outputs/experiments/drq_cpu_realistic_l2mm_3updates/seed0 \
-	outputs/experiments/drq_shift1_realistic_l2mm_3updates/seed0
+	outputs/experiments/drq_shift1_realistic_l2mm_3updates/seed0 \
+	outputs/experiments/dbc_nobisim_realistic_l2mm_3updates/seed0
 results-perception-probe-frozen: setup
 	$(PY) scripts/perception_probe.py --variants --frozen $(PROBE_RUNS) --spread-temperatures 1 0.3 0.1 0.03 \
 		--eval-at 100 250 500 1000 1500 --threads 1 --out results/perception_probe_frozen --resume --no-progress
