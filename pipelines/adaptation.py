@@ -31,6 +31,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from peginsert.pipelines.eval_report import save_figure
 from peginsert.pipelines.evaluation import load_rows
+from peginsert.pipelines.offpolicy import source_rows
 from peginsert.pipelines.transfer import SCENARIOS, load_run_config
 
 __all__ = ["WINDOW", "episodes_to_first_full", "finetune", "finetune_config", "is_pad_run", "pad_adapt", "parts_below",
@@ -97,9 +98,9 @@ def finetune_config(cfg: DictConfig, part: str, checkpoint: str | Path, episodes
     fine-tuning's hyperparameters after the settings above; a key the run's config lacks is refused."""
     if episodes < 1 or trials < 0:
         raise ValueError(f"need episodes >= 1 and trials >= 0, got {episodes}, {trials}")
-    if source_fraction is not None and (keep_source_buffer or not 0.0 < source_fraction < 1.0):
-        raise ValueError(f"source_fraction is a share of each batch in (0, 1), exclusive of keep_source_buffer; got "
-                         f"{source_fraction!r} with keep_source_buffer={keep_source_buffer}")
+    if source_fraction is not None and keep_source_buffer:
+        raise ValueError(f"source_fraction is exclusive of keep_source_buffer; got {source_fraction!r} with "
+                         f"keep_source_buffer={keep_source_buffer}")
     c = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
     for item in overrides:
         key, sep, _ = str(item).partition("=")
@@ -113,8 +114,8 @@ def finetune_config(cfg: DictConfig, part: str, checkpoint: str | Path, episodes
     c.train.max_episodes = int(episodes)
     c.train.stop_after_successes = WINDOW if stop_at_full else None
     # the first full batch: with a source buffer mixed in, the new part's share of it
-    c.train.learning_starts = int(c.buffer.batch_size) - (0 if source_fraction is None else
-                                                          round(float(source_fraction) * int(c.buffer.batch_size)))
+    batch = int(c.buffer.batch_size)
+    c.train.learning_starts = batch - (0 if source_fraction is None else source_rows(source_fraction, batch))
     c.collector.init_random_frames = 0
     c.eval.test_cases, c.eval.trials, c.eval.parts, c.eval.boards = [1], int(trials), None, None
     c.eval.record_video = False

@@ -94,6 +94,15 @@ def last_checkpoint_path(run_dir: str | Path) -> Path:
     return Path(run_dir) / "checkpoints" / "last.pt"
 
 
+def source_rows(fraction: float, batch_size: int) -> int:
+    """Rows of each `batch_size` batch that :meth:`OffPolicyLoop.mix_in_buffer` takes from the source buffer."""
+    n = round(float(fraction) * batch_size)
+    if not 0.0 < float(fraction) < 1.0 or not 0 < n < batch_size:
+        raise ValueError(f"the source buffer's share of each batch must leave both buffers at least one of the "
+                         f"{batch_size} transitions, i.e. lie in (0, 1); got {fraction!r}")
+    return n
+
+
 class OffPolicyLoop:
     """Runs collection and learning; holds the counters a checkpoint needs to resume."""
 
@@ -140,7 +149,6 @@ class OffPolicyLoop:
         self._consistent = True  # False while a resume is half done: such a state must not be saved
         self._saved_at: tuple | None = None
         self.source_buffer = None  # mix_in_buffer(): another run's transitions, a fixed share of every batch
-        self._source_from: Path | None = None
         self._source_batch = 0
 
     # --- checkpoints --------------------------------------------------------------------------------
@@ -191,25 +199,17 @@ class OffPolicyLoop:
 
     def mix_in_buffer(self, path: str | Path, buffer, fraction: float) -> None:
         """Beyond the thesis, RLPD's symmetric sampling (Ball et al. 2023, 50/50): `buffer` (empty, built like this
-        run's) is filled with the replay buffer of checkpoint `path` when `run()` starts (so a failing load shuts
-        the actors down) and kept apart, never written to; every batch then takes ``round(fraction * B)``
-        transitions from it and the rest from this run's own buffer, whose size alone counts for
-        `learning_starts`. The source is not in this run's checkpoints: a resume reloads it from `path`."""
+        run's) is filled with the replay buffer of checkpoint `path` and kept apart, never written to; every batch
+        then takes :func:`source_rows` transitions from it and the rest from this run's own buffer, whose size alone
+        counts for `learning_starts`. The source is not in this run's checkpoints: call this on a resume too."""
         batch = int(self.buffer.batch_size)
-        n_source = round(float(fraction) * batch)
-        if not 0.0 < float(fraction) < 1.0 or not 0 < n_source < batch:
-            raise ValueError(f"the source buffer's share of each batch must leave both buffers at least one of "
-                             f"the {batch} transitions, i.e. lie in (0, 1); got {fraction!r}")
-        self.source_buffer, self._source_from, self._source_batch = buffer, Path(path), n_source
-
-    def _load_source_buffer(self) -> None:
-        load_checkpoint(self._source_from, modules={}, optimizers={}, replay_buffer=self.source_buffer,
-                        restore_rng=False)
-        if len(self.source_buffer) < self._source_batch:
-            raise ValueError(f"the replay buffer of {self._source_from} holds {len(self.source_buffer)} transitions, "
-                             f"fewer than its share of each batch ({self._source_batch})")
-        log.info(f"mixing {len(self.source_buffer)} transitions of {self._source_from}'s buffer in: "
-                 f"{self._source_batch} of every {int(self.buffer.batch_size)} sampled")
+        n_source = source_rows(fraction, batch)
+        load_checkpoint(path, modules={}, optimizers={}, replay_buffer=buffer, restore_rng=False)
+        if len(buffer) < n_source:
+            raise ValueError(f"the replay buffer of {path} holds {len(buffer)} transitions, fewer than its share of "
+                             f"each batch ({n_source})")
+        self.source_buffer, self._source_batch = buffer, n_source
+        log.info(f"mixing {len(buffer)} transitions of {path}'s buffer in: {n_source} of every {batch} sampled")
 
     def _sample(self):
         if self.source_buffer is None:
@@ -359,8 +359,6 @@ class OffPolicyLoop:
         try:
             with self._stop_signals_handled():
                 try:
-                    if self._source_from is not None:
-                        self._load_source_buffer()
                     if resume_from is not None:
                         self.resume(resume_from)
                     self._train()

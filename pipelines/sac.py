@@ -17,7 +17,6 @@ pieces it would configure (SACLoss, SoftUpdate, collectors, PER, loggers) are us
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
 import random
@@ -108,16 +107,6 @@ def resumed_episode_log(cfg: DictConfig, run_dir: Path) -> list[dict] | None:
     return None if path is None else list(read_checkpoint_extra(path).get("episode_log", []))
 
 
-@contextlib.contextmanager
-def _closed_on_error(loop: OffPolicyLoop):
-    """Shut the loop's actors down if the block fails before `loop.run()` owns them."""
-    try:
-        yield
-    except BaseException:
-        loop.close(failed=True)
-        raise
-
-
 def run_and_report(cfg: DictConfig, run_dir: Path, loop: OffPolicyLoop, policy, env_kwargs: dict[str, Any]) -> dict:
     """Resume if asked, run the learner loop, evaluate `policy` on the test cases and write the report.
     The resume happens inside `loop.run()`, so a failing one shuts the actors down too. `init_from` (a
@@ -128,11 +117,10 @@ def run_and_report(cfg: DictConfig, run_dir: Path, loop: OffPolicyLoop, policy, 
     init_from = cfg.get("init_from")
     fraction = cfg.get("init_buffer_fraction")
     if fraction is not None:  # the source buffer is never in this run's checkpoints: mixed in on a resume too
-        with _closed_on_error(loop):
-            if not init_from or cfg.get("init_buffer", False):
-                raise ValueError(f"init_buffer_fraction={fraction} mixes init_from's replay buffer into every batch: "
-                                 f"it needs init_from (got {init_from!r}) and excludes init_buffer=true")
-            loop.mix_in_buffer(init_from, instantiate(cfg.buffer), float(fraction))
+        if not init_from or cfg.get("init_buffer", False):
+            raise ValueError(f"init_buffer_fraction={fraction} mixes init_from's replay buffer into every batch: "
+                             f"it needs init_from (got {init_from!r}) and excludes init_buffer=true")
+        loop.mix_in_buffer(init_from, instantiate(cfg.buffer), float(fraction))
     if resume_from is None and init_from:
         loop.initialize_from(init_from, with_buffer=bool(cfg.get("init_buffer", False)))
     summary = loop.run(resume_from=resume_from)

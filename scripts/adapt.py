@@ -78,9 +78,6 @@ def main(argv=None) -> int:
     overrides = argv[split + 1:]
     if args.episodes < 1 or args.trials < 0:
         p.error(f"need --episodes >= 1 and --trials >= 0, got {args.episodes}, {args.trials}")
-    if args.mix_source_buffer is not None and (args.keep_source_buffer or not 0.0 < args.mix_source_buffer < 1.0):
-        p.error(f"--mix-source-buffer is a share in (0, 1) and excludes --keep-source-buffer, got "
-                f"{args.mix_source_buffer}")
     if args.below is not None and not 0.0 < args.below <= 1.0:
         p.error(f"--below is a success rate in (0, 1], got {args.below}")
     if args.max_parts is not None and (args.below is None or args.max_parts < 1):

@@ -53,7 +53,6 @@ def test_each_batch_takes_its_share_from_the_source_and_the_td_errors_go_back_to
     np.random.seed(0)  # the prioritized samplers draw from numpy's global RNG
     loop = _loop(tmp_path, _buffer(0.0))
     loop.mix_in_buffer(_saved_source(tmp_path), _buffer(0.0, n=0), 0.25)  # round(0.25 * 8) = 2 of every 8
-    loop._load_source_buffer()
     assert len(loop.source_buffer) == len(loop.buffer) == 41  # 40 transitions + the pad after the done one
     batch = loop._sample()
     pose = batch.get("pose")[:, 0]
@@ -85,9 +84,8 @@ def test_a_share_that_leaves_a_buffer_no_row_is_refused_with_its_value(tmp_path,
 
 def test_a_source_smaller_than_its_share_is_refused(tmp_path):
     loop = _loop(tmp_path, _buffer(0.0, batch_size=128))
-    loop.mix_in_buffer(_saved_source(tmp_path, n=20), _buffer(0.0, n=0), 0.5)
     with pytest.raises(ValueError, match="holds 21 transitions, fewer than its share of each batch \\(64\\)"):
-        loop._load_source_buffer()
+        loop.mix_in_buffer(_saved_source(tmp_path, n=20), _buffer(0.0, n=0), 0.5)
 
 
 def test_finetune_mixing_the_source_buffer_in_learns_from_the_first_half_batch_and_stores_only_its_own(tmp_path):
