@@ -402,12 +402,15 @@ results-ch4-dbc-no-bisim-probe: setup
 # DrQ under SAC's protocol stays at 17 % on TC1 where sac_cpu (the same networks without augmentation) reaches 100 %.
 # Its 4 px shift is larger than the whole image signal of the hidden placement error (+-2 mm moves the board 3.1 px
 # at 64 px, results/camera_resolution/): only part-to-board offsets survive the shift. The same run with a 1 px shift
-# (DrQ: 97 % on TC1); SVEA and PAD use the same shift (27 / 33 % at 4 px): the same probe for each.
+# (DrQ: 97 % on TC1); SVEA and PAD use the same shift (27 / 33 % at 4 px): the same probe for each. The PAD probe
+# also adapts (Fig. 4.3: fine-tuning beside PAD's own reward-free adaptation): the PAD method's checkpoints were lost.
 CH4_SHIFT_METHODS := drq svea pad
+ch4_shift_adaptation_pad := adaptation
 .PHONY: $(CH4_SHIFT_METHODS:%=results-ch4-%-shift1-probe)
 $(CH4_SHIFT_METHODS:%=results-ch4-%-shift1-probe): results-ch4-%-shift1-probe: setup
 	$(EXPERIMENT) $*_shift1_realistic_l2mm_3updates --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) \
-		--scenarios robustness transferability cross_domain --scenario-trials $(CH4_SCENARIO_TRIALS) -- pipeline=$*_cpu \
+		--scenarios robustness transferability cross_domain $(ch4_shift_adaptation_$*) \
+		--scenario-trials $(CH4_SCENARIO_TRIALS) -- pipeline=$*_cpu \
 		uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) loss.pad_at_64=1 train.save_buffer=true
 # SVEA at 1 px stays camera-blind (TC1 30 %, camera sensitivity 0.00) where DrQ at 1 px reads its cameras (97 %,
 # 1.37). SVEA differs from DrQ by its random-convolution copy in the critic loss (svea_beta) and by one augmented
@@ -449,6 +452,25 @@ CH4_ABLATIONS ?= no_reward no_views no_joint_gpoe
 ch4_variant = $(EXPERIMENT) $(1) --seeds $(2) --jobs $(CH4_JOBS) --scenarios transferability $(4) \
 	--scenario-trials $(CH4_SCENARIO_TRIALS) -- $(MVDEEPMDP_CH4_REALISTIC) $(3) uncertainty=realistic \
 	eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) train.save_buffer=true
+# Is MVDeepMDP's TC1 shortfall its 20k budget? Its rolling training success still rises at 20k env steps (gPoE
+# seeds 0.58 / 0.30, naive 0.92 / 0.40) where SAC's and DeepMDP's reached 1.00 by 18k (their history.csv): the same
+# runs trained to CH4_LONG_STEPS, CH4_LONG_FUSION picks which (gpoe: results-ch4-mvdeepmdp's runs). The budget only
+# sets where training stops, so a seed whose 20k run is still under CH4_LONG_SOURCE starts from that checkpoint
+# (weights, optimizers, buffer, curriculum; a fresh episode at 20k) and trains the last 10k steps alone; without
+# it the seed trains from scratch.
+CH4_LONG_STEPS ?= 30000
+CH4_LONG_FUSION ?= naive
+CH4_LONG_SOURCE ?= outputs/experiments/$(if $(filter gpoe,$(CH4_LONG_FUSION)),mvdeepmdp_beta_perdim_realistic_l2mm_3updates,mvdeepmdp_$(CH4_LONG_FUSION)_realistic_ch4)
+ch4_long_name = mvdeepmdp_$(CH4_LONG_FUSION)_realistic_ch4_$(patsubst %000,%k,$(CH4_LONG_STEPS))
+.PHONY: results-ch4-mvdeepmdp-long-probe
+results-ch4-mvdeepmdp-long-probe: setup
+	for s in $(CH4_SEEDS); do src=$(CH4_LONG_SOURCE)/seed$$s/checkpoints; \
+		dst=outputs/experiments/$(ch4_long_name)/seed$$s/checkpoints; \
+		if test -f $$src/last.pt && ! test -e $$dst && ! test -e results/$(ch4_long_name)/seed$$s/summary.json; then \
+			echo "seed$$s: continuing from $$src"; mkdir -p $$dst && cp -r $$src/. $$dst/ || exit 1; fi; done
+	$(EXPERIMENT) $(ch4_long_name) --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- $(MVDEEPMDP_CH4_REALISTIC) \
+		fusion=$(CH4_LONG_FUSION) uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) \
+		train.save_buffer=true train.total_env_steps=$(CH4_LONG_STEPS)
 .PHONY: results-ch4-mvdeepmdp results-ch4-fusion results-ch4-ablation results-ch4-state-processing results-ch4-figures
 results-ch4-fusion: setup
 	for f in $(CH4_FUSIONS); do $(call ch4_variant,mvdeepmdp_$${f}_realistic_ch4,$(CH4_SEEDS),fusion=$$f,latents) || exit 1; done

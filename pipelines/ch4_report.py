@@ -238,16 +238,20 @@ def _adaptation_section(adaptation: Mapping[str, Mapping[str, dict]], out_dir: P
              "beyond the thesis (`make results-ch4-finetune-recipes`): `thesis_30ep` the same recipe for 30 episodes, "
              "`keep_buffer_utd10_30ep` the training run's replay buffer kept and 10 updates per rollout, `utd10_30ep` "
              "the 10 updates alone, `mix_buffer_30ep` half of every batch from the training buffer kept apart (RLPD's "
-             "symmetric sampling).", ""]
+             "symmetric sampling). PAD runs are also adapted PAD's own way, reward-free (its inverse-dynamics loss "
+             "alone on the part's observations, encoder only): its env steps and TC1 after, in the last column.", ""]
     rows = [(m, run, r, summary["zero_shot_tc1"].get(r["part"])) for m, by_run in adaptation.items()
             for run, summary in by_run.items() for r in summary["parts"]]
     if not adaptation:
         return lines + ["No run has been adapted yet.", ""]
-    lines += ["| Method | seed | part | zero-shot TC1 [%] | episodes to 100 % | TC1 after [%] |", "|---|---|---|---|---|---|"]
+    lines += ["| Method | seed | part | zero-shot TC1 [%] | episodes to 100 % | TC1 after [%] | PAD reward-free: "
+              "steps, TC1 after [%] |", "|---|---|---|---|---|---|---|"]
     for m, run, r, zero in rows:
         after = "-" if r["final_success_tc1"] is None else f"{100 * r['final_success_tc1']:.0f}"
+        pad = r.get("pad")
+        pad_text = "-" if pad is None else f"{pad['steps']}, {100 * pad['final_success_tc1']:.0f}"
         lines.append(f"| {m} | {run} | {r['part']} | {'-' if zero is None else f'{100 * zero:.0f}'} | "
-                     f"{r['episodes_to_first_100'] or 'not reached'} | {after} |")
+                     f"{r['episodes_to_first_100'] or 'not reached'} | {after} | {pad_text} |")
     untouched = [f"{m} {run}" for m, by_run in adaptation.items() for run, s in by_run.items() if not s["parts"]]
     if untouched:
         lines.append(f"\nNothing to adapt (every part >= 90 % zero-shot): {', '.join(untouched)}.")
@@ -291,6 +295,8 @@ BUDGET_RUNS: dict[str, str] = {
     "DeepMDP as the paper writes it (gradient through phi(s')), SAC's protocol": "deepmdp_cpu_realistic_l2mm_3updates",
     "DBC, bisimulation term as DBC's code writes it (per latent dimension)": "dbc_codeform_realistic_l2mm_3updates",
     "DBC without its bisimulation term (bisim_coef 0)": "dbc_nobisim_realistic_l2mm_3updates",
+    "MVDeepMDP, naive, 30k env steps": "mvdeepmdp_naive_realistic_ch4_30k",
+    "MVDeepMDP, 30k env steps": "mvdeepmdp_gpoe_realistic_ch4_30k",
 }
 #: learner updates at which the budget table reads each run's rolling training success
 BUDGET_UPDATES = (1000, 2000, 4000, 6000)
@@ -523,7 +529,8 @@ def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2
                                  for seed, h in by_seed.items()} for label, by_seed in histories.items()}
     lines += _budget_section(histories) + _probe_section(results_root) + _posterior_snr_section(results_root) \
         + _occlusion_section(results_root) + _action_sensitivity_section(results_root)
-    adaptation = {m: a for m, e in {**experiments, **FUSION_VARIANTS}.items() if (a := load_adaptation(results_root, e))}
+    adaptation = {m: a for m, e in {**experiments, **FUSION_VARIANTS, **BUDGET_RUNS}.items()
+                  if (a := load_adaptation(results_root, e))}
     summary["adaptation"] = adaptation
     lines += _adaptation_section(adaptation, out_dir)
     separation = {m: v for m, e in experiments.items() if (v := load_separation(results_root, e))}

@@ -63,6 +63,10 @@ def report(tmp_path_factory):
     (root / EXPERIMENTS["DrQ"] / "seed0" / "adaptation_keep_buffer_utd10_30ep").mkdir(parents=True)
     (root / EXPERIMENTS["DrQ"] / "seed0" / "adaptation_keep_buffer_utd10_30ep" / "summary.json").write_text(
         json.dumps(recipe))
+    pad_probe = root / BUDGET_RUNS["PAD, SAC's protocol, 1 px shift"] / "seed0" / "adaptation"
+    pad_probe.mkdir(parents=True)
+    pad_part = dict(adapted["parts"][0], pad={"steps": 1000, "final_success_tc1": 0.35, "final_trials": 20})
+    (pad_probe / "summary.json").write_text(json.dumps(dict(adapted, method="pad_cpu", parts=[pad_part])))
     naive = root / FUSION_VARIANTS["MVDeepMDP, naive"] / "seed0" / "adaptation_thesis_30ep"
     naive.mkdir(parents=True)
     (naive / "summary.json").write_text(json.dumps(dict(recipe, method="mvdeepmdp_cpu")))
@@ -180,10 +184,13 @@ def test_script_reports_an_empty_results_folder_with_exit_1(tmp_path):
 def test_adaptation_section_lists_each_adapted_part(report):
     _, out, summary = report
     text = (out / "report.md").read_text()
-    assert "| DrQ | seed0 | part2 | 10 | 12 | 95 |" in text
-    assert "| DrQ | seed0, keep_buffer_utd10_30ep | part2 | 10 | not reached | 40 |" in text
-    assert "| MVDeepMDP, naive | seed0, thesis_30ep | part2 | 10 | not reached | 40 |" in text
-    assert list(summary["adaptation"]) == ["DrQ", "MVDeepMDP, naive"] and (out / "adaptation.png").stat().st_size > 0
+    assert "| DrQ | seed0 | part2 | 10 | 12 | 95 | - |" in text
+    assert "| DrQ | seed0, keep_buffer_utd10_30ep | part2 | 10 | not reached | 40 | - |" in text
+    assert "| MVDeepMDP, naive | seed0, thesis_30ep | part2 | 10 | not reached | 40 | - |" in text
+    # a probe's fine-tuning is listed too, and PAD's reward-free adaptation beside its fine-tuning
+    assert "| PAD, SAC's protocol, 1 px shift | seed0 | part2 | 10 | 12 | 95 | 1000, 35 |" in text
+    assert list(summary["adaptation"]) == ["DrQ", "MVDeepMDP, naive", "PAD, SAC's protocol, 1 px shift"]
+    assert (out / "adaptation.png").stat().st_size > 0
 
 
 
