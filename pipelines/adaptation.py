@@ -34,8 +34,8 @@ from peginsert.pipelines.evaluation import load_rows
 from peginsert.pipelines.offpolicy import source_rows
 from peginsert.pipelines.transfer import SCENARIOS, load_run_config
 
-__all__ = ["WINDOW", "episodes_to_first_full", "finetune", "finetune_config", "is_pad_run", "pad_adapt", "parts_below",
-           "rolling_success", "write_adaptation_report"]
+__all__ = ["WINDOW", "episodes_to_first_full", "finetune", "finetune_config", "is_pad_run", "pad_adapt",
+           "pad_adaptation_cell", "parts_below", "rolling_success", "write_adaptation_report"]
 
 WINDOW = 10
 
@@ -201,6 +201,13 @@ def pad_adapt(run_dir: str | Path, part: str, out_dir: str | Path, *, steps: int
     return summary
 
 
+def pad_adaptation_cell(part_result: Mapping[str, Any]) -> str:
+    """``"<steps>, <TC1 after %>"`` of a part's PAD reward-free adaptation (``"-"`` where it has none): one
+    table cell, in this run's adaptation.md and in the chapter-4 report."""
+    pad = part_result.get("pad")
+    return "-" if pad is None else f"{pad['steps']}, {100 * pad['final_success_tc1']:.0f}"
+
+
 def write_adaptation_report(out_dir: str | Path, results: Sequence[Mapping[str, Any]],
                             zero_shot: Mapping[str, float], method: str) -> Path:
     """`summary.json`, `adaptation.md` (one row per part) and `adaptation.png` (rolling success per episode)."""
@@ -220,10 +227,8 @@ def write_adaptation_report(out_dir: str | Path, results: Sequence[Mapping[str, 
     for r in results:
         z = zero_shot.get(r["part"])
         after = "-" if r["final_success_tc1"] is None else f"{100 * r['final_success_tc1']:.0f}"
-        pad = r.get("pad")
-        pad_text = "-" if pad is None else f"{pad['steps']}, {100 * pad['final_success_tc1']:.0f}"
         lines.append(f"| {r['part']} | {'-' if z is None else f'{100 * z:.0f}'} | {r['episodes']} | {r['env_steps']} "
-                     f"| {r['episodes_to_first_100'] or 'not reached'} | {after} | {pad_text} |")
+                     f"| {r['episodes_to_first_100'] or 'not reached'} | {after} | {pad_adaptation_cell(r)} |")
     if not results:
         lines.append("| (no part below the threshold: nothing to adapt) | | | | | | |")
     (out_dir / "adaptation.md").write_text("\n".join(lines) + "\n")

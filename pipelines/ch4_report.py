@@ -229,7 +229,7 @@ def _adaptation_section(adaptation: Mapping[str, Mapping[str, dict]], out_dir: P
     """Fig. 4.3: per method, seed and part the episodes to 100 % and TC1 after fine-tuning, and the curves."""
     import matplotlib.pyplot as plt
 
-    from peginsert.pipelines.adaptation import rolling_success
+    from peginsert.pipelines.adaptation import pad_adaptation_cell, rolling_success
 
     lines = ["## Test-time adaptation (Fig. 4.3)", "",
              "Fine-tuned for 100 episodes with the training hyperparameters on every Table 4.2 part under 90 % "
@@ -248,10 +248,8 @@ def _adaptation_section(adaptation: Mapping[str, Mapping[str, dict]], out_dir: P
               "steps, TC1 after [%] |", "|---|---|---|---|---|---|---|"]
     for m, run, r, zero in rows:
         after = "-" if r["final_success_tc1"] is None else f"{100 * r['final_success_tc1']:.0f}"
-        pad = r.get("pad")
-        pad_text = "-" if pad is None else f"{pad['steps']}, {100 * pad['final_success_tc1']:.0f}"
         lines.append(f"| {m} | {run} | {r['part']} | {'-' if zero is None else f'{100 * zero:.0f}'} | "
-                     f"{r['episodes_to_first_100'] or 'not reached'} | {after} | {pad_text} |")
+                     f"{r['episodes_to_first_100'] or 'not reached'} | {after} | {pad_adaptation_cell(r)} |")
     untouched = [f"{m} {run}" for m, by_run in adaptation.items() for run, s in by_run.items() if not s["parts"]]
     if untouched:
         lines.append(f"\nNothing to adapt (every part >= 90 % zero-shot): {', '.join(untouched)}.")
