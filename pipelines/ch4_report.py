@@ -19,7 +19,7 @@ from __future__ import annotations
 import csv
 import json
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -225,6 +225,14 @@ def load_adaptation(results_root: str | Path, experiment: str) -> dict[str, dict
     return out
 
 
+def adaptation_colours(labels: Iterable[str]) -> dict[str, str]:
+    """Fig. 4.3's line colour per label: methods first in their fixed order, then probes as they come, each its
+    own colour (a probe is not in EXPERIMENTS, and one fallback colour would merge probes' curves)."""
+    labels = list(labels)
+    ordered = [m for m in EXPERIMENTS if m in labels] + [m for m in labels if m not in EXPERIMENTS]
+    return {m: f"C{i % 10}" for i, m in enumerate(ordered)}
+
+
 def _adaptation_section(adaptation: Mapping[str, Mapping[str, dict]], out_dir: Path) -> list[str]:
     """Fig. 4.3: per method, seed and part the episodes to 100 % and TC1 after fine-tuning, and the curves."""
     import matplotlib.pyplot as plt
@@ -254,10 +262,10 @@ def _adaptation_section(adaptation: Mapping[str, Mapping[str, dict]], out_dir: P
     if untouched:
         lines.append(f"\nNothing to adapt (every part >= 90 % zero-shot): {', '.join(untouched)}.")
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
-    colours = {m: f"C{i}" for i, m in enumerate(EXPERIMENTS)}
+    colours = adaptation_colours(adaptation)
     for m, _run, r, _ in rows:
         curve = rolling_success(r["successes"])
-        ax.plot(range(1, len(curve) + 1), [100 * v for v in curve], color=colours.get(m, "k"), lw=1, alpha=0.7,
+        ax.plot(range(1, len(curve) + 1), [100 * v for v in curve], color=colours[m], lw=1, alpha=0.7,
                 label=m)
     handles, labels = ax.get_legend_handles_labels()
     unique = dict(zip(labels, handles, strict=True))

@@ -16,6 +16,7 @@ from peginsert.pipelines.ch4_report import (
     EXPERIMENTS,
     FUSION_VARIANTS,
     TRAINED_ELSEWHERE,
+    adaptation_colours,
     ranking_verdicts,
     scenario_table,
     write_report,
@@ -191,6 +192,12 @@ def test_adaptation_section_lists_each_adapted_part(report):
     assert "| PAD, SAC's protocol, 1 px shift | seed0 | part2 | 10 | 12 | 95 | 1000, 35 |" in text
     assert list(summary["adaptation"]) == ["DrQ", "MVDeepMDP, naive", "PAD, SAC's protocol, 1 px shift"]
     assert (out / "adaptation.png").stat().st_size > 0
+
+
+def test_adaptation_colours_give_every_probe_its_own_colour():
+    colours = adaptation_colours(["PAD, SAC's protocol, 1 px shift", "MVDeepMDP, naive", "DrQ", "MVDeepMDP"])
+    assert list(colours) == ["DrQ", "MVDeepMDP", "PAD, SAC's protocol, 1 px shift", "MVDeepMDP, naive"]
+    assert len(set(colours.values())) == 4
 
 
 
