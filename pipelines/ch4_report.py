@@ -227,10 +227,13 @@ def load_adaptation(results_root: str | Path, experiment: str) -> dict[str, dict
 
 def adaptation_colours(labels: Iterable[str]) -> dict[str, str]:
     """Fig. 4.3's line colour per label: methods first in their fixed order, then probes as they come, each its
-    own colour (a probe is not in EXPERIMENTS, and one fallback colour would merge probes' curves)."""
+    own colour of matplotlib's cycle (a probe is not in EXPERIMENTS; one fallback colour merged probes' curves).
+    Past the cycle's 10 colours they repeat, so more than 10 labels raise rather than draw two as one."""
     labels = list(labels)
     ordered = [m for m in EXPERIMENTS if m in labels] + [m for m in labels if m not in EXPERIMENTS]
-    return {m: f"C{i % 10}" for i, m in enumerate(ordered)}
+    if len(ordered) > 10:
+        raise ValueError(f"Fig. 4.3 draws at most 10 labels apart, got {len(ordered)}: {ordered}")
+    return {m: f"C{i}" for i, m in enumerate(ordered)}
 
 
 def _adaptation_section(adaptation: Mapping[str, Mapping[str, dict]], out_dir: Path) -> list[str]:

@@ -198,7 +198,8 @@ def test_adaptation_colours_give_every_probe_its_own_colour():
     colours = adaptation_colours(["PAD, SAC's protocol, 1 px shift", "MVDeepMDP, naive", "DrQ", "MVDeepMDP"])
     assert list(colours) == ["DrQ", "MVDeepMDP", "PAD, SAC's protocol, 1 px shift", "MVDeepMDP, naive"]
     assert len(set(colours.values())) == 4
-
+    with pytest.raises(ValueError, match="at most 10"):
+        adaptation_colours([f"probe {i}" for i in range(11)])
 
 
 def test_latents_section_checks_the_thesis_reading_on_the_silhouette(report):
