@@ -14,6 +14,8 @@ sets would rank nothing).
 * Probability of improvement ``P(X > Y) = 1/K sum_k P(X_k > Y_k)`` with ``P(X_k > Y_k)`` the Mann-Whitney U
   statistic over runs of condition ``k`` (ties count 1/2; ``metrics.probability_of_improvement``), with its CI.
 * Performance profile: fraction of run x condition scores ``> tau`` for ``tau`` in [0, 1], with bootstrap CIs.
+* Every method (and every pair) is bootstrapped under its own fresh ``seed``, so its interval depends on its own
+  scores only: adding a seed to one method leaves the others' intervals as they were.
 
 rliable is used as is; this module only arranges the project's evaluation rows into its score matrices.
 """
@@ -82,15 +84,26 @@ def aggregate(scores: Mapping[str, np.ndarray], *, reps: int = 2000, seed: int =
     def func(x: np.ndarray) -> np.ndarray:
         return np.array([AGGREGATES[n](x) for n in names])
 
-    with _global_numpy_seed(seed):
-        points, cis = rly.get_interval_estimates(dict(scores), func, reps=int(reps))
     out = {}
     for method, x in scores.items():
+        points, cis = _per_method_estimates({method: x}, func, reps=reps, seed=seed)
         entry: dict[str, Any] = {"runs": int(x.shape[0]), "conditions": int(x.shape[1])}
         for i, n in enumerate(names):
             entry[n] = [float(points[method][i]), float(cis[method][0, i]), float(cis[method][1, i])]
         out[method] = entry
     return out
+
+
+def _per_method_estimates(scores: Mapping[str, Any], func, *, reps: int, seed: int) -> tuple[dict, dict]:
+    """``rly.get_interval_estimates`` with the global RNG reseeded before each method: rliable draws every
+    method's bootstrap indices from one RNG stream in dict order, so one call for all would make a method's
+    interval depend on which methods come before it and how many runs they have."""
+    points, cis = {}, {}
+    for method, x in scores.items():
+        with _global_numpy_seed(seed):
+            p, c = rly.get_interval_estimates({method: x}, func, reps=int(reps))
+        points[method], cis[method] = p[method], c[method]
+    return points, cis
 
 
 def probability_of_improvement(scores_x: np.ndarray, scores_y: np.ndarray) -> float:
@@ -110,8 +123,7 @@ def improvement(scores: Mapping[str, np.ndarray], reference: str, *, reps: int =
     pairs = {m: (scores[reference], x) for m, x in scores.items() if m != reference}
     if not pairs:
         return {}
-    with _global_numpy_seed(seed):
-        points, cis = rly.get_interval_estimates(pairs, probability_of_improvement, reps=int(reps))
+    points, cis = _per_method_estimates(pairs, probability_of_improvement, reps=reps, seed=seed)
     return {m: [float(np.squeeze(points[m])), float(np.squeeze(cis[m][0])), float(np.squeeze(cis[m][1]))]
             for m in pairs}
 
@@ -119,8 +131,12 @@ def improvement(scores: Mapping[str, np.ndarray], reference: str, *, reps: int =
 def performance_profiles(scores: Mapping[str, np.ndarray], taus: np.ndarray, *, reps: int = 2000, seed: int = 0
                          ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """``(profiles {method: [len(taus)]}, cis {method: [2, len(taus)]})``: fraction of scores > tau."""
-    with _global_numpy_seed(seed):
-        return rly.create_performance_profile(dict(scores), np.asarray(taus), reps=int(reps))
+    profiles, cis = {}, {}
+    for method, x in scores.items():  # one seeded stream per method, as in `aggregate`
+        with _global_numpy_seed(seed):
+            p, c = rly.create_performance_profile({method: x}, np.asarray(taus), reps=int(reps))
+        profiles[method], cis[method] = p[method], c[method]
+    return profiles, cis
 
 
 def add_bootstrap_arguments(parser, results_default: str) -> None:

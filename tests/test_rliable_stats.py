@@ -55,6 +55,20 @@ def test_aggregate_points_equal_independent_estimates_and_cis_bracket_them():
     assert aggregate({"x": X}, reps=500, seed=3) == aggregate({"x": X}, reps=500, seed=3)
 
 
+def test_a_methods_intervals_do_not_depend_on_the_other_methods():
+    """Adding a seed to one method (or a new method before it) must leave every other method's CIs unchanged."""
+    Z = np.array([[0.2, 0.3, 0.9], [0.0, 0.6, 0.4], [0.5, 0.5, 0.5], [1.0, 0.1, 0.0]])
+    alone = aggregate({"x": X}, reps=300, seed=1)["x"]
+    for others in ({"z": Z}, {"z": Z[:2]}, {"y": Y, "z": Z}):
+        assert aggregate({**others, "x": X}, reps=300, seed=1)["x"] == alone
+    pair = improvement({"x": X, "y": Y}, "x", reps=300, seed=1)["y"]
+    assert improvement({"x": X, "z": Z, "y": Y}, "x", reps=300, seed=1)["y"] == pair
+    taus = np.linspace(0, 1, 5)
+    _, cis_alone = performance_profiles({"x": X}, taus, reps=300, seed=1)
+    _, cis_with = performance_profiles({"z": Z, "x": X}, taus, reps=300, seed=1)
+    np.testing.assert_array_equal(cis_with["x"], cis_alone["x"])
+
+
 def test_probability_of_improvement_is_the_mean_mann_whitney_statistic():
     expected = np.mean([np.mean([(xi > yj) + 0.5 * (xi == yj) for xi in X[:, k] for yj in Y[:, k]])
                         for k in range(X.shape[1])])
