@@ -427,7 +427,8 @@ results-ch4-svea-noconv-probe: setup
 # FINETUNE_PARTS, from a chapter-4 MVDeepMDP run whose checkpoint and buffer are still under outputs/ (FINETUNE_RUN):
 # keep_buffer_utd10 the training run's buffer kept and 10 updates per rollout; utd10 and mix_buffer each one of
 # its changes (mix_buffer: RLPD's symmetric sampling, half of every batch from the training buffer kept apart, so
-# the new part's transitions are not a vanishing share of 20k old ones). The small files go to
+# the new part's transitions are not a vanishing share of 20k old ones); mix_buffer_utd10 RLPD's recipe as its paper
+# runs it, the symmetric sampling at a high update ratio. The small files go to
 # FINETUNE_RESULTS/adaptation_<recipe>_<episodes>ep/; a recipe whose summary.json is there is skipped.
 FINETUNE_RUN ?= outputs/experiments/mvdeepmdp_beta_perdim_realistic_l2mm_3updates/seed1
 FINETUNE_RESULTS ?= $(subst outputs/experiments,results,$(FINETUNE_RUN))
@@ -438,6 +439,7 @@ finetune_args_thesis =
 finetune_args_keep_buffer_utd10 = --keep-source-buffer -- train.updates_per_batch=10
 finetune_args_utd10 = -- train.updates_per_batch=10
 finetune_args_mix_buffer = --mix-source-buffer 0.5
+finetune_args_mix_buffer_utd10 = --mix-source-buffer 0.5 -- train.updates_per_batch=10
 finetune_recipe = (test -f $(FINETUNE_RESULTS)/adaptation_$(1)_$(FINETUNE_EPISODES)ep/summary.json || \
 	$(PY) scripts/adapt.py $(FINETUNE_RUN) --parts $(FINETUNE_PARTS) --episodes $(FINETUNE_EPISODES) \
 	--trials 20 --no-progress --out $(FINETUNE_RUN)/adaptation_$(1)_$(FINETUNE_EPISODES)ep --keep-in $(FINETUNE_RESULTS) \
