@@ -465,6 +465,9 @@ ch4_variant = $(EXPERIMENT) $(1) --seeds $(2) --jobs $(CH4_JOBS) --scenarios tra
 CH4_LONG_STEPS ?= 30000
 CH4_LONG_FUSION ?= naive
 CH4_LONG_SOURCE ?= outputs/experiments/$(if $(filter gpoe,$(CH4_LONG_FUSION)),mvdeepmdp_beta_perdim_realistic_l2mm_3updates,mvdeepmdp_$(CH4_LONG_FUSION)_realistic_ch4)
+# CH4_LONG_SCENARIOS: zero-shot scenarios the probe's runs evaluate too (none by default: the probe asks about TC1);
+# a run already trained evaluates them alone, e.g. transferability for the fine-tunings' zero-shot start.
+CH4_LONG_SCENARIOS ?=
 ch4_long_name = mvdeepmdp_$(CH4_LONG_FUSION)_realistic_ch4_$(patsubst %000,%k,$(CH4_LONG_STEPS))
 .PHONY: results-ch4-mvdeepmdp-long-probe
 results-ch4-mvdeepmdp-long-probe: setup
@@ -472,7 +475,9 @@ results-ch4-mvdeepmdp-long-probe: setup
 		dst=outputs/experiments/$(ch4_long_name)/seed$$s/checkpoints; \
 		if test -f $$src/last.pt && ! test -e $$dst && ! test -e results/$(ch4_long_name)/seed$$s/summary.json; then \
 			echo "seed$$s: continuing from $$src"; mkdir -p $$dst && cp -r $$src/. $$dst/ || exit 1; fi; done
-	$(EXPERIMENT) $(ch4_long_name) --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) -- $(MVDEEPMDP_CH4_REALISTIC) \
+	$(EXPERIMENT) $(ch4_long_name) --seeds $(CH4_SEEDS) --jobs $(CH4_JOBS) \
+		$(if $(CH4_LONG_SCENARIOS),--scenarios $(CH4_LONG_SCENARIOS) --scenario-trials $(CH4_SCENARIO_TRIALS)) \
+		-- $(MVDEEPMDP_CH4_REALISTIC) \
 		fusion=$(CH4_LONG_FUSION) uncertainty=realistic eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) \
 		train.save_buffer=true train.total_env_steps=$(CH4_LONG_STEPS)
 .PHONY: results-ch4-mvdeepmdp results-ch4-fusion results-ch4-ablation results-ch4-state-processing results-ch4-figures
