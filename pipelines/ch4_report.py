@@ -249,7 +249,8 @@ def _adaptation_section(adaptation: Mapping[str, Mapping[str, dict]], out_dir: P
              "beyond the thesis (`make results-ch4-finetune-recipes`): `thesis_30ep` the same recipe for 30 episodes, "
              "`keep_buffer_utd10_30ep` the training run's replay buffer kept and 10 updates per rollout, `utd10_30ep` "
              "the 10 updates alone, `mix_buffer_30ep` half of every batch from the training buffer kept apart (RLPD's "
-             "symmetric sampling), `mix_buffer_utd10_30ep` both of the last two (RLPD's recipe). PAD runs are also adapted PAD's own way, reward-free (its inverse-dynamics loss "
+             "symmetric sampling), `mix_buffer_utd10_30ep` both of the last two (RLPD's recipe). PAD runs are "
+             "also adapted PAD's own way, reward-free (its inverse-dynamics loss "
              "alone on the part's observations, encoder only): its env steps and TC1 after, in the last column.", ""]
     rows = [(m, run, r, summary["zero_shot_tc1"].get(r["part"])) for m, by_run in adaptation.items()
             for run, summary in by_run.items() for r in summary["parts"]]

@@ -84,9 +84,9 @@ def aggregate(scores: Mapping[str, np.ndarray], *, reps: int = 2000, seed: int =
     def func(x: np.ndarray) -> np.ndarray:
         return np.array([AGGREGATES[n](x) for n in names])
 
+    points, cis = _each_method_seeded(scores, lambda s: rly.get_interval_estimates(s, func, reps=int(reps)), seed)
     out = {}
     for method, x in scores.items():
-        points, cis = _per_method_estimates({method: x}, func, reps=reps, seed=seed)
         entry: dict[str, Any] = {"runs": int(x.shape[0]), "conditions": int(x.shape[1])}
         for i, n in enumerate(names):
             entry[n] = [float(points[method][i]), float(cis[method][0, i]), float(cis[method][1, i])]
@@ -94,16 +94,16 @@ def aggregate(scores: Mapping[str, np.ndarray], *, reps: int = 2000, seed: int =
     return out
 
 
-def _per_method_estimates(scores: Mapping[str, Any], func, *, reps: int, seed: int) -> tuple[dict, dict]:
-    """``rly.get_interval_estimates`` with the global RNG reseeded before each method: rliable draws every
-    method's bootstrap indices from one RNG stream in dict order, so one call for all would make a method's
-    interval depend on which methods come before it and how many runs they have."""
-    points, cis = {}, {}
+def _each_method_seeded(scores: Mapping[str, Any], estimate, seed: int) -> tuple[dict, dict]:
+    """``estimate({method: scores})`` (an rliable call returning two dicts) per method, the global RNG reseeded
+    before each: rliable draws every method's bootstrap indices from one RNG stream in dict order, so one call for
+    all would make a method's interval depend on which methods come before it and how many runs they have."""
+    first, second = {}, {}
     for method, x in scores.items():
         with _global_numpy_seed(seed):
-            p, c = rly.get_interval_estimates({method: x}, func, reps=int(reps))
-        points[method], cis[method] = p[method], c[method]
-    return points, cis
+            a, b = estimate({method: x})
+        first[method], second[method] = a[method], b[method]
+    return first, second
 
 
 def probability_of_improvement(scores_x: np.ndarray, scores_y: np.ndarray) -> float:
@@ -123,7 +123,8 @@ def improvement(scores: Mapping[str, np.ndarray], reference: str, *, reps: int =
     pairs = {m: (scores[reference], x) for m, x in scores.items() if m != reference}
     if not pairs:
         return {}
-    points, cis = _per_method_estimates(pairs, probability_of_improvement, reps=reps, seed=seed)
+    points, cis = _each_method_seeded(
+        pairs, lambda s: rly.get_interval_estimates(s, probability_of_improvement, reps=int(reps)), seed)
     return {m: [float(np.squeeze(points[m])), float(np.squeeze(cis[m][0])), float(np.squeeze(cis[m][1]))]
             for m in pairs}
 
@@ -131,12 +132,8 @@ def improvement(scores: Mapping[str, np.ndarray], reference: str, *, reps: int =
 def performance_profiles(scores: Mapping[str, np.ndarray], taus: np.ndarray, *, reps: int = 2000, seed: int = 0
                          ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """``(profiles {method: [len(taus)]}, cis {method: [2, len(taus)]})``: fraction of scores > tau."""
-    profiles, cis = {}, {}
-    for method, x in scores.items():  # one seeded stream per method, as in `aggregate`
-        with _global_numpy_seed(seed):
-            p, c = rly.create_performance_profile({method: x}, np.asarray(taus), reps=int(reps))
-        profiles[method], cis[method] = p[method], c[method]
-    return profiles, cis
+    return _each_method_seeded(
+        scores, lambda s: rly.create_performance_profile(s, np.asarray(taus), reps=int(reps)), seed)
 
 
 def add_bootstrap_arguments(parser, results_default: str) -> None:
