@@ -39,6 +39,7 @@ from tqdm.auto import tqdm
 
 from peginsert.pipelines.checkpoint import load_checkpoint, save_checkpoint
 from peginsert.pipelines.collection import pushes_weights_itself
+from peginsert.pipelines.cpu_time import process_tree_cpu_s
 
 log = logging.getLogger(__name__)
 
@@ -136,7 +137,8 @@ class OffPolicyLoop:
         self.config = dict(config or {})
         self.progress = progress
         self.on_log = on_log
-        self.counters = {"env_steps": 0, "updates": 0, "episodes": 0, "successes": 0, "wall_time_s": 0.0}
+        self.counters = {"env_steps": 0, "updates": 0, "episodes": 0, "successes": 0, "wall_time_s": 0.0,
+                         "cpu_time_s": 0.0}  # cpu: this run's own CPU seconds, learner + actors (cpu_time.py)
         self.recent_success = collections.deque(maxlen=success_window)
         self.history: list[dict] = []
         self.episode_log: list[dict] = []  # every finished episode: episode (1-based), env_steps, success
@@ -374,6 +376,7 @@ class OffPolicyLoop:
     def _train(self) -> None:
         start, last_log, last_ckpt = time.time() - self.counters["wall_time_s"], self.counters["env_steps"], \
             self.counters["env_steps"]
+        cpu_start = process_tree_cpu_s() - self.counters["cpu_time_s"]
         update_time, session_updates, last_log_time = 0.0, 0, time.time()
         stats = collections.defaultdict(list)  # loss terms of the updates since the last log row
         iterator = iter(self.collector)
@@ -419,13 +422,14 @@ class OffPolicyLoop:
                     if not pushes_weights_itself(self.collector):
                         self.collector.update_policy_weights_()
                 self.counters["wall_time_s"] = time.time() - start
+                self.counters["cpu_time_s"] = process_tree_cpu_s() - cpu_start
                 bar.update(data.numel())
                 steps = self.counters["env_steps"]
                 last_batch = steps >= self.total_env_steps or self._episode_budget_reached()
                 if steps - last_log >= self.log_every or last_batch:
                     now = time.time()
                     row = {"env_steps": steps, "updates": self.counters["updates"],
-                           "wall_time_s": self.counters["wall_time_s"],
+                           "wall_time_s": self.counters["wall_time_s"], "cpu_time_s": self.counters["cpu_time_s"],
                            "train/success_rate": self.success_rate(), "train/episodes": self.counters["episodes"],
                            # env steps per wall-clock second; learner updates per second spent updating
                            "speed/env_steps_per_s": (steps - last_log) / max(now - last_log_time, 1e-9),

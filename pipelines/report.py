@@ -107,7 +107,9 @@ def write_run_report(run_dir: str | Path, *, name: str, history: Sequence[Mappin
     run_dir = Path(run_dir)
     lines = [f"# {name}", ""]
     lines.append(f"- env steps: {int(summary.get('env_steps', 0))}, updates: {int(summary.get('updates', 0))}, "
-                 f"episodes: {int(summary.get('episodes', 0))}, wall time: {summary.get('wall_time_s', 0) / 60:.1f} min")
+                 f"episodes: {int(summary.get('episodes', 0))}, wall time: {summary.get('wall_time_s', 0) / 60:.1f} min"
+                 + (f" (own CPU time {summary['cpu_time_s'] / 60:.1f} min: the wall time grows with the load beside "
+                    f"the run, this does not)" if "cpu_time_s" in summary else ""))
     reached = first_reaching(history)
     lines.append("- first reached 90 % rolling training success: " + (
         f"{reached['env_steps']} env steps, {reached['wall_time_s'] / 60:.1f} min" if reached else "not reached"))

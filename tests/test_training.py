@@ -57,6 +57,10 @@ def test_async_apex_collection_smoke(tmp_path):
     cfg = config("pipeline=sac_state", "collector=apex", "train.total_env_steps=250", "eval.trials=0")
     summary = train(cfg, tmp_path)
     assert summary["env_steps"] >= 250 and summary["updates"] > 0
+    history = json.loads((tmp_path / "history.json").read_text())
+    cpu = [row["cpu_time_s"] for row in history]
+    assert cpu == sorted(cpu) and 0 < cpu[-1] == summary["cpu_time_s"]
+    assert f"own CPU time {summary['cpu_time_s'] / 60:.1f} min" in (tmp_path / "report.md").read_text()
 
 
 def _params(loop):
@@ -107,6 +111,7 @@ def test_resuming_a_finished_run_collects_and_updates_nothing(tmp_path):
     resumed = _learner(tmp_path / "run", *overrides)
     again = resumed.run(resume_from=original.checkpoint_path)
     assert (again["env_steps"], again["updates"]) == (done["env_steps"], done["updates"]) == (300, 2 * 21)
+    assert again["cpu_time_s"] == done["cpu_time_s"] > 0  # the checkpoint carries the CPU time spent
     assert torch.equal(_params(resumed), _params(original))
 
 
