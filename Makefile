@@ -219,12 +219,26 @@ SENSITIVITY_RUNS ?= $(foreach r,sac_cpu_realistic_ch4/seed0 sac_cpu_realistic_30
 	svea_shift1_realistic_l2mm_3updates/seed0 dbc_nobisim_realistic_l2mm_3updates/seed0 \
 	mvdeepmdp_naive_realistic_ch4/seed1 svea_noconv_shift1_realistic_l2mm_3updates/seed0 \
 	pad_shift1_realistic_l2mm_3updates/seed0 mvdeepmdp_naive_realistic_ch4_30k/seed1 sac_cpu_realistic_ch4/seed1 \
-	mvdeepmdp_beta_perdim_realistic_l2mm_3updates/seed2 deepmdp_detachnext_realistic_l2mm_3updates/seed1 pad_cpu_realistic_l2mm_3updates/seed1,\
+	mvdeepmdp_beta_perdim_realistic_l2mm_3updates/seed2 deepmdp_detachnext_realistic_l2mm_3updates/seed1 pad_cpu_realistic_l2mm_3updates/seed1 \
+	drq_cpu_realistic_l2mm_3updates/seed1 svea_cpu_realistic_l2mm_3updates/seed1,\
 	outputs/experiments/$(r))
 SENSITIVITY_TRIALS ?= 10
 results-action-sensitivity: setup
 	$(PY) scripts/action_sensitivity.py $(SENSITIVITY_RUNS) --trials $(SENSITIVITY_TRIALS) --out results/action_sensitivity \
 		--no-progress
+# Is zero-shot transfer a perception problem? The runs (checkpoints under outputs/) evaluated on Tables 4.1-4.2's
+# parts and boards in `realistic` with the hidden placement error and grasp offset removed (sensor noise kept):
+# where a policy now succeeds, what failed in `realistic` was perceiving the error on the new object, not the
+# insertion itself. results/placement_probe/<experiment>_<seed>/ (transfer_eval's files).
+PLACEMENT_PROBE_RUNS ?= mvdeepmdp_gpoe_realistic_ch4_30k/seed0 pad_cpu_realistic_l2mm_3updates/seed1 \
+	pad_shift1_realistic_l2mm_3updates/seed0
+PLACEMENT_PROBE_ENV ?= target_error_mm=0 target_error_deg=0 grasp_noise_mm=0 grasp_noise_deg=0
+.PHONY: results-placement-probe
+results-placement-probe: setup
+	for r in $(PLACEMENT_PROBE_RUNS); do out=results/placement_probe/$$(echo $$r | tr / _); \
+		test -f $$out/transferability/eval.csv || $(PY) scripts/transfer_eval.py outputs/experiments/$$r \
+		--scenarios robustness transferability --trials $(CH4_SCENARIO_TRIALS) --env $(PLACEMENT_PROBE_ENV) \
+		--method "$$r, no placement error" --out $$out --no-progress || exit 1; done
 readme: setup
 	$(PY) scripts/readme_tables.py
 # Fig. 3.12 / 3.14 / 3.15 for one seed of each trained experiment (thesis: TC7 disturbance, z_init 40 mm).

@@ -31,7 +31,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from peginsert.pipelines.env_factory import cell_env_kwargs
+from peginsert.pipelines.env_factory import CELL_ENV_KEYS, cell_env_kwargs
 from peginsert.pipelines.evaluation import ConstantPolicyFactory, evaluate, load_rows, write_csv
 
 __all__ = ["LOADERS", "SCENARIOS", "THESIS_TABLES", "Scenario", "eval_env_kwargs", "load_run_config",
@@ -133,6 +133,28 @@ def eval_env_kwargs(cfg: DictConfig) -> dict[str, Any]:
     return cell_env_kwargs(OmegaConf.to_container(cfg.env, resolve=True))
 
 
+def parse_env_overrides(items: Sequence[str]) -> dict[str, Any]:
+    """`["target_error_mm=0", ...]` -> `{"target_error_mm": 0, ...}` (values parsed as YAML, as hydra does)."""
+    bad = [item for item in items if "=" not in item or not item.split("=", 1)[0]]
+    if bad:
+        raise ValueError(f"env overrides must be KEY=VALUE, got {bad}")
+    return dict(OmegaConf.to_container(OmegaConf.from_dotlist(list(items))))
+
+
+def with_env_overrides(cfg: DictConfig, overrides: Mapping[str, Any]) -> DictConfig:
+    """A copy of `cfg` with `env.<key>` replaced for each key. Only the cell settings the evaluation envs take
+    from the run (`CELL_ENV_KEYS` in its env config) can change; any other key is an error naming those."""
+    allowed = sorted(k for k in CELL_ENV_KEYS if k in cfg.env)
+    unknown = sorted(set(overrides) - set(allowed))
+    if unknown:
+        raise ValueError(f"env setting(s) {unknown} cannot change in a zero-shot evaluation; the cell settings "
+                         f"of this run are {allowed} (the scenario picks the parts and boards)")
+    cfg = cfg.copy()
+    for key, value in overrides.items():
+        cfg.env[key] = value
+    return cfg
+
+
 # --- running ------------------------------------------------------------------------------------------
 def run_scenario(policy, cfg: DictConfig, scenario: Scenario | str, *, trials: int = 100,
                  test_cases: Sequence[int] = (1,), seed: int = 0, method: str | None = None,
@@ -191,12 +213,15 @@ def scenario_markdown(scenario: Scenario | str, rows: Sequence[Mapping[str, Any]
 def run_transfer(run: str | Path, *, scenarios: Sequence[str] = tuple(SCENARIOS), trials: int = 100,
                  test_cases: Sequence[int] = (1,), seed: int = 0, out_dir: str | Path | None = None,
                  parts: Sequence[str] | None = None, method: str | None = None,
-                 progress: bool = True, workers: int = 1) -> dict[str, list[dict]]:
+                 progress: bool = True, workers: int = 1,
+                 env_overrides: Mapping[str, Any] | None = None) -> dict[str, list[dict]]:
     """Load a run, evaluate it zero-shot on `scenarios`, write `<out>/<scenario>/eval.csv` and
     `<out>/transfer.md` (default out: `<run>/transfer`); returns {scenario: rows}.
     `parts` restricts every scenario to those parts (scenarios without any of them are skipped);
-    `workers` evaluation processes (same rows for any value)."""
+    `workers` evaluation processes (same rows for any value); `env_overrides` replaces settings of the
+    run's `env` config in the evaluation cells (e.g. {"target_error_mm": 0.0}: a probe, not the scenario)."""
     cfg, checkpoint = load_run_config(run)
+    cfg = with_env_overrides(cfg, env_overrides or {})
     run_dir = checkpoint.parent.parent if checkpoint.parent.name == "checkpoints" else checkpoint.parent
     out_dir = Path(out_dir) if out_dir is not None else run_dir / "transfer"
     unknown = sorted(set(scenarios) - set(SCENARIOS))
@@ -210,6 +235,9 @@ def run_transfer(run: str | Path, *, scenarios: Sequence[str] = tuple(SCENARIOS)
                 f"- trained on {cfg.env.part} / {cfg.env.board or 'default board'}" +
                 (f", fusion {cfg.fusion.name}, ablation {cfg.ablation.name}, state processing "
                  f"{cfg.state_processing.name}" if "mvdeepmdp" in str(cfg.pipeline.entry) else ""), ""]
+    if env_overrides:
+        sections.insert(-1, "- evaluated with env settings changed from training: " +
+                        ", ".join(f"{k}={v}" for k, v in env_overrides.items()))
     for name in scenarios:
         scenario = SCENARIOS[name]
         if parts is not None and not any(p in parts for p in scenario.parts):

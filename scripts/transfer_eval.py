@@ -4,6 +4,7 @@
     python scripts/transfer_eval.py RUN_DIR --scenarios transferability --trials 100 --out DIR
     python scripts/transfer_eval.py RUN_DIR --scenarios robustness cross_domain --test-cases 1 2
     python scripts/transfer_eval.py RUN_DIR --workers 2                       # 2 processes, same rows
+    python scripts/transfer_eval.py RUN_DIR --env target_error_mm=0 --out DIR  # a probe: env settings changed
 
 RUN_DIR holds checkpoints/last.pt and .hydra/config.yaml (or pass the checkpoint file). Writes
 <out>/<scenario>/eval.csv (evaluation schema) and <out>/transfer.md (with the thesis' Table 4.1-4.3
@@ -17,7 +18,7 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control is imported by the env
 
-from peginsert.pipelines.transfer import SCENARIOS, run_transfer  # noqa: E402
+from peginsert.pipelines.transfer import SCENARIOS, parse_env_overrides, run_transfer  # noqa: E402
 
 
 def main(argv=None) -> dict:
@@ -31,11 +32,16 @@ def main(argv=None) -> dict:
     p.add_argument("--method", default=None, help="method name in the tables (default: the pipeline name)")
     p.add_argument("--out", default=None)
     p.add_argument("--workers", type=int, default=1, help="evaluation processes (same rows for any number)")
+    p.add_argument("--env", nargs="+", default=[], metavar="KEY=VALUE",
+                   help="replace settings of the run's env config in the evaluation cells (a probe; needs --out)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
+    env_overrides = parse_env_overrides(args.env)
+    if env_overrides and args.out is None:
+        p.error("--env changes the cell: give --out, so the run's own transfer/ results stay the scenario's")
     results = run_transfer(args.run, scenarios=args.scenarios, trials=args.trials, test_cases=args.test_cases,
                            seed=args.seed, out_dir=args.out, parts=args.parts, method=args.method,
-                           progress=not args.no_progress, workers=args.workers)
+                           progress=not args.no_progress, workers=args.workers, env_overrides=env_overrides)
     for name, rows in results.items():
         print(name, {f"{r['part']}/{r['board']}/TC{r['test_case']}": round(r["success_rate"], 3) for r in rows})
     return results

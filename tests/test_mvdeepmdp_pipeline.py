@@ -12,10 +12,17 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
+from peginsert.pipelines import transfer
 from peginsert.pipelines.evaluation import COLUMNS, load_rows
 from peginsert.pipelines.mvdeepmdp import build_agent, make_state_transform
 from peginsert.pipelines.mvdeepmdp_bench import synthetic_batch
-from peginsert.pipelines.transfer import SCENARIOS, THESIS_TABLES, run_transfer, scenario_markdown
+from peginsert.pipelines.transfer import (
+    SCENARIOS,
+    THESIS_TABLES,
+    parse_env_overrides,
+    run_transfer,
+    scenario_markdown,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = str(ROOT / "configs")
@@ -193,7 +200,7 @@ def test_thesis_numbers_match_the_thesis_text():
     assert set(SCENARIOS) == set(THESIS_TABLES)
 
 
-def test_transfer_eval_of_a_sac_checkpoint(tmp_path):
+def test_transfer_eval_of_a_sac_checkpoint(tmp_path, monkeypatch):
     from peginsert.pipelines.sac import train as train_sac
 
     with initialize_config_dir(config_dir=CONFIGS, version_base=None):
@@ -214,6 +221,29 @@ def test_transfer_eval_of_a_sac_checkpoint(tmp_path):
                  progress=False)
     md = (tmp_path / "zero_shot" / "transfer.md").read_text()
     assert md.index("Robustness") < md.index("Transferability") < md.index("Cross-domain") and "part2 (Type 2)" in md
+    # a probe: the same run in a cell without the hidden placement error, into its own folder
+    seen = {}
+    real_evaluate = transfer.evaluate
+
+    def spy(*args, env_kwargs, **kwargs):
+        seen.update(env_kwargs)
+        return real_evaluate(*args, env_kwargs=env_kwargs, **kwargs)
+
+    monkeypatch.setattr(transfer, "evaluate", spy)
+    run_transfer(tmp_path, scenarios=["transferability"], trials=1, parts=["part2"], out_dir=tmp_path / "probe",
+                 progress=False, env_overrides=parse_env_overrides(["target_error_mm=0", "grasp_noise_deg=0.0"]))
+    assert (seen["target_error_mm"], seen["grasp_noise_deg"]) == (0, 0.0) and seen["pixels"] is False
+    assert "env settings changed from training: target_error_mm=0, grasp_noise_deg=0.0" in \
+        (tmp_path / "probe" / "transfer.md").read_text()
+    with pytest.raises(ValueError, match=r"\['part'\] cannot change.*'target_error_mm'"):
+        run_transfer(tmp_path, scenarios=["transferability"], trials=1, out_dir=tmp_path / "bad",
+                     env_overrides={"part": "part3"})
+
+
+def test_env_overrides_must_be_key_value():
+    assert parse_env_overrides(["a=1", "b=x", "c=0.5"]) == {"a": 1, "b": "x", "c": 0.5}
+    with pytest.raises(ValueError, match=r"KEY=VALUE, got \['target_error_mm', '=3'\]"):
+        parse_env_overrides(["target_error_mm", "=3", "a=1"])
 
 
 def test_fusion_report_tables_mean_and_range_over_seeds(tmp_path):
