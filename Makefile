@@ -227,18 +227,20 @@ results-action-sensitivity: setup
 	$(PY) scripts/action_sensitivity.py $(SENSITIVITY_RUNS) --trials $(SENSITIVITY_TRIALS) --out results/action_sensitivity \
 		--no-progress
 # Is zero-shot transfer a perception problem? The runs (checkpoints under outputs/) evaluated on Tables 4.1-4.2's
-# parts and boards in `realistic` with the hidden placement error and grasp offset removed (sensor noise kept):
-# where a policy now succeeds, what failed in `realistic` was perceiving the error on the new object, not the
-# insertion itself. results/placement_probe/<experiment>_<seed>/ (transfer_eval's files).
+# parts and boards in `realistic` with the hidden placement error and grasp offset removed (sensor noise kept),
+# and on their own part1/pcb1 so (the control): where a policy now succeeds, what failed in `realistic` was
+# perceiving the error on the new object; where it still fails, the new object itself misleads it.
+# results/placement_probe/<experiment>_<seed>/ (transfer_eval's files; each scenario evaluated once).
 PLACEMENT_PROBE_RUNS ?= mvdeepmdp_gpoe_realistic_ch4_30k/seed0 pad_cpu_realistic_l2mm_3updates/seed1 \
 	pad_shift1_realistic_l2mm_3updates/seed0
 PLACEMENT_PROBE_ENV ?= target_error_mm=0 target_error_deg=0 grasp_noise_mm=0 grasp_noise_deg=0
 .PHONY: results-placement-probe
 results-placement-probe: setup
 	for r in $(PLACEMENT_PROBE_RUNS); do out=results/placement_probe/$$(echo $$r | tr / _); \
-		test -f $$out/transferability/eval.csv || $(PY) scripts/transfer_eval.py outputs/experiments/$$r \
-		--scenarios robustness transferability --trials $(CH4_SCENARIO_TRIALS) --env $(PLACEMENT_PROBE_ENV) \
-		--method "$$r, no placement error" --out $$out --no-progress || exit 1; done
+		for sc in training_cell robustness transferability; do test -f $$out/$$sc/eval.csv || \
+		$(PY) scripts/transfer_eval.py outputs/experiments/$$r --scenarios $$sc --trials $(CH4_SCENARIO_TRIALS) \
+		--env $(PLACEMENT_PROBE_ENV) --method "$$r, no placement error" --out $$out --no-progress || exit 1; \
+		done; done
 readme: setup
 	$(PY) scripts/readme_tables.py
 # Fig. 3.12 / 3.14 / 3.15 for one seed of each trained experiment (thesis: TC7 disturbance, z_init 40 mm).

@@ -57,6 +57,20 @@ SCENARIOS: dict[str, Scenario] = {
                              "Table 4.3", "Cross-domain transferability (§4.3.4)"),
 }
 
+#: not a chapter-4 scenario: the run's own part and board, the control row of a probe that changes the cell
+TRAINING_CELL = "training_cell"
+
+
+def resolve_scenario(name: str, cfg: DictConfig) -> Scenario:
+    """A chapter-4 scenario by name, or the run's training cell (`TRAINING_CELL`)."""
+    if name == TRAINING_CELL:
+        return Scenario(TRAINING_CELL, (str(cfg.env.part),), (cfg.env.board,), "board", "",
+                        "The training cell (control)")
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; choose from {sorted([*SCENARIOS, TRAINING_CELL])}")
+    return SCENARIOS[name]
+
+
 # Thesis chapter 4 tables (100 trials each): column key -> thesis column label; method -> values
 # in column order (success rate in %, mean time to success in s).
 THESIS_TABLES: dict[str, dict[str, Any]] = {
@@ -181,15 +195,15 @@ def scenario_markdown(scenario: Scenario | str, rows: Sequence[Mapping[str, Any]
     """Success-rate and mean-time tables of one scenario: this run's rows (one per method and test
     case), then the thesis' rows of the same table."""
     scenario = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
-    thesis = THESIS_TABLES[scenario.name]
+    thesis = THESIS_TABLES.get(scenario.name, {"columns": {}, "success": {}, "time": {}})
     seen = [str(r[scenario.column]) for r in rows]
     columns = [c for c in thesis["columns"] if c in seen] + [c for c in dict.fromkeys(seen) if c not in thesis["columns"]]
     labels = [f"{c} ({thesis['columns'][c]})" if c in thesis["columns"] else c for c in columns]
     cases = sorted({int(r["test_case"]) for r in rows})
     trials = sorted({int(r["trials"]) for r in rows})
+    where = f"; thesis rows: {scenario.thesis_table} (100 trials)" if scenario.name in THESIS_TABLES else ""
     out = [f"## {scenario.title}", "",
-           f"{', '.join(map(str, trials))} trials per object, test case(s) "
-           f"{', '.join(map(str, cases))}; thesis rows: {scenario.thesis_table} (100 trials).", ""]
+           f"{', '.join(map(str, trials))} trials per object, test case(s) {', '.join(map(str, cases))}{where}.", ""]
     for title, metric, key in (("Success rate [%]", "success_rate", "success"), ("Mean time [s]", "mean_time_s", "time")):
         out.append(f"| {title} | " + " | ".join(labels) + " |")
         out.append("|---" * (len(columns) + 1) + "|")
@@ -224,9 +238,7 @@ def run_transfer(run: str | Path, *, scenarios: Sequence[str] = tuple(SCENARIOS)
     cfg = with_env_overrides(cfg, env_overrides or {})
     run_dir = checkpoint.parent.parent if checkpoint.parent.name == "checkpoints" else checkpoint.parent
     out_dir = Path(out_dir) if out_dir is not None else run_dir / "transfer"
-    unknown = sorted(set(scenarios) - set(SCENARIOS))
-    if unknown:
-        raise ValueError(f"unknown scenario(s) {unknown}; choose from {sorted(SCENARIOS)}")
+    chosen = {name: resolve_scenario(name, cfg) for name in scenarios}
     torch.set_num_threads(int(cfg.get("threads", 1)))
     policy = load_trained_policy(cfg, checkpoint)
     results: dict[str, list[dict]] = {}
@@ -238,8 +250,7 @@ def run_transfer(run: str | Path, *, scenarios: Sequence[str] = tuple(SCENARIOS)
     if env_overrides:
         sections.insert(-1, "- evaluated with env settings changed from training: " +
                         ", ".join(f"{k}={v}" for k, v in env_overrides.items()))
-    for name in scenarios:
-        scenario = SCENARIOS[name]
+    for name, scenario in chosen.items():
         if parts is not None and not any(p in parts for p in scenario.parts):
             continue
         rows = run_scenario(policy, cfg, scenario, trials=trials, test_cases=test_cases, seed=seed,
@@ -247,10 +258,11 @@ def run_transfer(run: str | Path, *, scenarios: Sequence[str] = tuple(SCENARIOS)
         write_csv(rows, out_dir / name / "eval.csv")
         results[name] = rows
     # transfer.md holds every scenario evaluated into out_dir so far, so a sweep re-runs only the missing ones
-    for name in SCENARIOS:
+    for name in (TRAINING_CELL, *SCENARIOS):
         csv_path = out_dir / name / "eval.csv"
         if name in results or csv_path.exists():
-            sections += [scenario_markdown(name, results[name] if name in results else load_rows(csv_path)), ""]
+            sections += [scenario_markdown(resolve_scenario(name, cfg),
+                                           results[name] if name in results else load_rows(csv_path)), ""]
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "transfer.md").write_text("\n".join(sections))
     return results

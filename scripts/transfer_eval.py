@@ -4,7 +4,8 @@
     python scripts/transfer_eval.py RUN_DIR --scenarios transferability --trials 100 --out DIR
     python scripts/transfer_eval.py RUN_DIR --scenarios robustness cross_domain --test-cases 1 2
     python scripts/transfer_eval.py RUN_DIR --workers 2                       # 2 processes, same rows
-    python scripts/transfer_eval.py RUN_DIR --env target_error_mm=0 --out DIR  # a probe: env settings changed
+    python scripts/transfer_eval.py RUN_DIR --env target_error_mm=0 --out DIR \
+        --scenarios training_cell transferability                           # a probe: env settings changed
 
 RUN_DIR holds checkpoints/last.pt and .hydra/config.yaml (or pass the checkpoint file). Writes
 <out>/<scenario>/eval.csv (evaluation schema) and <out>/transfer.md (with the thesis' Table 4.1-4.3
@@ -18,13 +19,19 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control is imported by the env
 
-from peginsert.pipelines.transfer import SCENARIOS, parse_env_overrides, run_transfer  # noqa: E402
+from peginsert.pipelines.transfer import (  # noqa: E402
+    SCENARIOS,
+    TRAINING_CELL,
+    parse_env_overrides,
+    run_transfer,
+)
 
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("run", help="run directory (or its checkpoint file)")
-    p.add_argument("--scenarios", nargs="+", choices=sorted(SCENARIOS), default=list(SCENARIOS))
+    p.add_argument("--scenarios", nargs="+", choices=sorted([*SCENARIOS, TRAINING_CELL]), default=list(SCENARIOS),
+                   help=f"chapter-4 scenarios; {TRAINING_CELL}: the run's own part and board (a probe's control)")
     p.add_argument("--trials", type=int, default=100)
     p.add_argument("--test-cases", nargs="+", type=int, default=[1])
     p.add_argument("--parts", nargs="+", default=None, help="restrict the scenarios to these parts")

@@ -230,11 +230,16 @@ def test_transfer_eval_of_a_sac_checkpoint(tmp_path, monkeypatch):
         return real_evaluate(*args, env_kwargs=env_kwargs, **kwargs)
 
     monkeypatch.setattr(transfer, "evaluate", spy)
-    run_transfer(tmp_path, scenarios=["transferability"], trials=1, parts=["part2"], out_dir=tmp_path / "probe",
-                 progress=False, env_overrides=parse_env_overrides(["target_error_mm=0", "grasp_noise_deg=0.0"]))
+    probe = run_transfer(tmp_path, scenarios=["transferability", "training_cell"], trials=1, parts=["part1", "part2"],
+                         out_dir=tmp_path / "probe", progress=False,
+                         env_overrides=parse_env_overrides(["target_error_mm=0", "grasp_noise_deg=0.0"]))
     assert (seen["target_error_mm"], seen["grasp_noise_deg"]) == (0, 0.0) and seen["pixels"] is False
-    assert "env settings changed from training: target_error_mm=0, grasp_noise_deg=0.0" in \
-        (tmp_path / "probe" / "transfer.md").read_text()
+    # the control: the run's own part and board (pcb1, part1's default board, as the training env resolved it)
+    assert [(r["part"], r["board"]) for r in probe["training_cell"]] == [("part1", "pcb1")]
+    md = (tmp_path / "probe" / "transfer.md").read_text()
+    assert "env settings changed from training: target_error_mm=0, grasp_noise_deg=0.0" in md
+    control = md[md.index("The training cell (control)"):md.index("Transferability")]
+    assert "(thesis)" not in control and "thesis rows" not in control and "(thesis)" in md
     with pytest.raises(ValueError, match=r"\['part'\] cannot change.*'target_error_mm'"):
         run_transfer(tmp_path, scenarios=["transferability"], trials=1, out_dir=tmp_path / "bad",
                      env_overrides={"part": "part3"})
