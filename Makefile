@@ -241,6 +241,11 @@ results-placement-probe: setup
 		$(PY) scripts/transfer_eval.py outputs/experiments/$$r --scenarios $$sc --trials $(CH4_SCENARIO_TRIALS) \
 		--env $(PLACEMENT_PROBE_ENV) --method "$$r, no placement error" --out $$out --no-progress || exit 1; \
 		done; done
+	@# the geometry's control: the pose servo (no cameras) on parts 1-7 in the same cell
+	test -f results/placement_probe/pose_servo/part7/eval.csv || $(PY) scripts/evaluate.py -m policy=pose_servo \
+		uncertainty=realistic env.pixels=false $(addprefix env.,$(PLACEMENT_PROBE_ENV)) \
+		env.part=part1,part2,part3,part4,part5,part6,part7 eval.trials=$(CH4_SCENARIO_TRIALS) 'eval.test_cases=[1]' \
+		hydra.sweep.dir=results/placement_probe/pose_servo 'hydra.sweep.subdir=$${env.part}' hydra.output_subdir=null
 readme: setup
 	$(PY) scripts/readme_tables.py
 # Fig. 3.12 / 3.14 / 3.15 for one seed of each trained experiment (thesis: TC7 disturbance, z_init 40 mm).
