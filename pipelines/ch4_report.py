@@ -319,8 +319,10 @@ def load_histories(results_root: str | Path, experiment: str) -> dict[str, list[
     for path in sorted((Path(results_root) / experiment).glob("seed*/history.csv")):
         with path.open(newline="") as f:
             rows = [{"env_steps": float(r["env_steps"]), "updates": float(r["updates"]),
-                     "success": float(r["train/success_rate"])} for r in csv.DictReader(f)
-                    if r.get("train/success_rate") not in (None, "")]
+                     "success": float(r["train/success_rate"]),
+                     # runs before 2026-12-20 did not record their own CPU time
+                     "cpu_s": float(r["cpu_time_s"]) if r.get("cpu_time_s") not in (None, "") else None}
+                    for r in csv.DictReader(f) if r.get("train/success_rate") not in (None, "")]
         if rows:
             out[path.parent.name] = rows
     return out
@@ -335,16 +337,21 @@ def _budget_section(histories: Mapping[str, Mapping[str, list[dict]]]) -> list[s
     lines = ["## Training budget: rolling training success against learner updates", "",
              "Each run's rolling success (last 50 episodes, training env) at the first log row with at least that "
              "many learner updates, with the env steps it had collected by then; then where it ended. Methods "
-             "that learn per update alike but update at different rates separate here.", "",
-             "| Run | seed | " + " | ".join(f"{u} updates" for u in BUDGET_UPDATES) + " | end: env steps, updates, success |",
+             "that learn per update alike but update at different rates separate here. CPU: the run's own CPU "
+             "time (learner and actor, `cpu_time_s`), which unlike its wall time does not grow with the runs "
+             "beside it; an idle 2-core machine runs it in at most about that long (runs before 2026-12-20 lack it).",
+             "",
+             "| Run | seed | " + " | ".join(f"{u} updates" for u in BUDGET_UPDATES) +
+             " | end: env steps, updates, success, CPU |",
              "|---" * (len(BUDGET_UPDATES) + 3) + "|"]
     for label, by_seed in histories.items():
         for seed, history in by_seed.items():
             cells = [(f"{100 * v[0]:.0f} % ({v[1] / 1000:.1f}k)" if (v := success_at_updates(history, u)) else "-")
                      for u in BUDGET_UPDATES]
             end = history[-1]
+            cpu = f", {end['cpu_s'] / 60:.0f} min" if end.get("cpu_s") is not None else ""
             lines.append(f"| {label} | {seed} | " + " | ".join(cells) +
-                         f" | {end['env_steps'] / 1000:.1f}k, {end['updates']:.0f}, {100 * end['success']:.0f} % |")
+                         f" | {end['env_steps'] / 1000:.1f}k, {end['updates']:.0f}, {100 * end['success']:.0f} %{cpu} |")
     if not histories:
         lines.append("| (no run has a history.csv yet) |" + " |" * (len(BUDGET_UPDATES) + 2))
     return lines + [""]

@@ -77,9 +77,10 @@ def report(tmp_path_factory):
             (root / experiment / f"seed{seed}" / "latents" / "separation.csv").write_text(
                 f"label,source,latents,dims,parts,silhouette\nx,run,140,50,7,{value}\n")
     # learning curves: DrQ seed0 updates 0.2 per env step; the chapter-3 SAC run 0.3 (as history.csv holds them)
-    curves = {EXPERIMENTS["DrQ"]: [(5000, 1000, 0.1), (10000, 2000, 0.2), (20000, 3900, 0.3)],
-              BUDGET_RUNS["SAC, chapter-3 runs"]: [(500, 0, ""), (4000, 1000, 0.1), (7000, 2000, 0.16),
-                                                  (14000, 4100, 0.8), (20000, 6000, 1.0)]}
+    # (env steps, updates, success, own CPU seconds: "" for a run from before cpu_time_s was recorded)
+    curves = {EXPERIMENTS["DrQ"]: [(5000, 1000, 0.1, 400), (10000, 2000, 0.2, 810), (20000, 3900, 0.3, 1650)],
+              BUDGET_RUNS["SAC, chapter-3 runs"]: [(500, 0, "", ""), (4000, 1000, 0.1, ""), (7000, 2000, 0.16, ""),
+                                                  (14000, 4100, 0.8, ""), (20000, 6000, 1.0, "")]}
     # an evaluated probe (its 7 test cases) and one that only has a curve
     probe_run = root / BUDGET_RUNS["DeepMDP, SAC's protocol, no transition term"] / "seed0"
     write_csv([_row("deepmdp_cpu", "part1", "pcb1", 0.95, 0, tc=tc) for tc in range(1, 8)], probe_run / "eval.csv")
@@ -88,7 +89,8 @@ def report(tmp_path_factory):
     for experiment, rows in curves.items():
         (root / experiment / "seed0").mkdir(parents=True, exist_ok=True)
         (root / experiment / "seed0" / "history.csv").write_text(
-            "env_steps,loss/alpha,train/success_rate,updates\n" + "".join(f"{e},0.1,{r},{u}\n" for e, u, r in rows))
+            "env_steps,loss/alpha,train/success_rate,updates,cpu_time_s\n" +
+            "".join(f"{e},0.1,{r},{u},{c}\n" for e, u, r, c in rows))
     probe = root / "perception_probe"
     probe.mkdir()
     (probe / "probe.csv").write_text("variant,updates,train_loss,rmse_x_mm,rmse_y_mm,rmse_yaw_deg,seconds\n"
@@ -250,7 +252,7 @@ def test_posterior_snr_section_gives_spread_std_and_snr_per_run_and_modality(rep
 def test_budget_table_reads_success_at_matched_update_counts(report):
     _, out, summary = report
     md = (out / "report.md").read_text()
-    assert "| DrQ | seed0 | 10 % (5.0k) | 20 % (10.0k) | - | - | 20.0k, 3900, 30 % |" in md
+    assert "| DrQ | seed0 | 10 % (5.0k) | 20 % (10.0k) | - | - | 20.0k, 3900, 30 %, 28 min |" in md  # 1650 s
     assert "| SAC, chapter-3 runs | seed0 | 10 % (4.0k) | 16 % (7.0k) | 80 % (14.0k) | 100 % (20.0k) | 20.0k, 6000, 100 % |" in md
     assert summary["budget"]["DrQ"]["seed0"]["4000"] is None and "MVDeepMDP" not in summary["budget"]
 
