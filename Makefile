@@ -230,10 +230,11 @@ results-action-sensitivity: setup
 # Is zero-shot transfer a perception problem? The runs (checkpoints under outputs/) evaluated on Tables 4.1-4.2's
 # parts and boards in `realistic` with the hidden placement error and grasp offset removed (sensor noise kept),
 # and on their own part1/pcb1 so (the control): where a policy now succeeds, what failed in `realistic` was
-# perceiving the error on the new object; where it still fails, the new object itself misleads it.
+# perceiving the error on the new object; where it still fails, the new object itself misleads it. Three runs
+# that read their cameras (action sensitivity > 1) and a camera-blind one (DrQ seed 1, 0.00).
 # results/placement_probe/<experiment>_<seed>/ (transfer_eval's files; each scenario evaluated once).
 PLACEMENT_PROBE_RUNS ?= mvdeepmdp_gpoe_realistic_ch4_30k/seed0 pad_cpu_realistic_l2mm_3updates/seed1 \
-	pad_shift1_realistic_l2mm_3updates/seed0
+	pad_shift1_realistic_l2mm_3updates/seed0 drq_cpu_realistic_l2mm_3updates/seed1
 PLACEMENT_PROBE_ENV ?= target_error_mm=0 target_error_deg=0 grasp_noise_mm=0 grasp_noise_deg=0
 .PHONY: results-placement-probe
 results-placement-probe: setup
