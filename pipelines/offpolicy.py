@@ -139,6 +139,7 @@ class OffPolicyLoop:
         self.on_log = on_log
         self.counters = {"env_steps": 0, "updates": 0, "episodes": 0, "successes": 0, "wall_time_s": 0.0,
                          "cpu_time_s": 0.0}  # cpu: this run's own CPU seconds, learner + actors (cpu_time.py)
+        self._cpu_origin: float | None = None  # process-tree CPU reading at which this run's cpu_time_s was 0
         self.recent_success = collections.deque(maxlen=success_window)
         self.history: list[dict] = []
         self.episode_log: list[dict] = []  # every finished episode: episode (1-based), env_steps, success
@@ -160,6 +161,12 @@ class OffPolicyLoop:
 
     def _optimizers(self) -> dict:
         return {f"{name}_optimizer": opt for name, opt in self.updater.optimizers.items()}
+
+    def _refresh_cpu_time(self) -> None:
+        """cpu_time_s up to now; read at log rows and periodic checkpoints only (the reading lists the process
+        tree), so the last log row and the returned counters agree."""
+        if self._cpu_origin is not None:
+            self.counters["cpu_time_s"] = process_tree_cpu_s() - self._cpu_origin
 
     def save(self) -> Path:
         counters = dict(self.counters, num_updates=int(getattr(self.updater, "num_updates", 0)))
@@ -376,7 +383,7 @@ class OffPolicyLoop:
     def _train(self) -> None:
         start, last_log, last_ckpt = time.time() - self.counters["wall_time_s"], self.counters["env_steps"], \
             self.counters["env_steps"]
-        cpu_start = process_tree_cpu_s() - self.counters["cpu_time_s"]
+        self._cpu_origin = process_tree_cpu_s() - self.counters["cpu_time_s"]
         update_time, session_updates, last_log_time = 0.0, 0, time.time()
         stats = collections.defaultdict(list)  # loss terms of the updates since the last log row
         iterator = iter(self.collector)
@@ -391,6 +398,7 @@ class OffPolicyLoop:
                                  f"rerun with resume=auto once the cell answers again")
                     raise
                 if data is None:  # the collector's total_frames are done
+                    self._refresh_cpu_time()
                     break
                 if not torch.isfinite(data.get("action")).all():
                     self.save()
@@ -422,12 +430,12 @@ class OffPolicyLoop:
                     if not pushes_weights_itself(self.collector):
                         self.collector.update_policy_weights_()
                 self.counters["wall_time_s"] = time.time() - start
-                self.counters["cpu_time_s"] = process_tree_cpu_s() - cpu_start
                 bar.update(data.numel())
                 steps = self.counters["env_steps"]
                 last_batch = steps >= self.total_env_steps or self._episode_budget_reached()
                 if steps - last_log >= self.log_every or last_batch:
                     now = time.time()
+                    self._refresh_cpu_time()
                     row = {"env_steps": steps, "updates": self.counters["updates"],
                            "wall_time_s": self.counters["wall_time_s"], "cpu_time_s": self.counters["cpu_time_s"],
                            "train/success_rate": self.success_rate(), "train/episodes": self.counters["episodes"],
@@ -445,6 +453,7 @@ class OffPolicyLoop:
                         self.on_log(row)
                     last_log, last_log_time = steps, now
                 if steps - last_ckpt >= self.checkpoint_every:
+                    self._refresh_cpu_time()
                     self.save()
                     last_ckpt = steps
                 if last_batch:

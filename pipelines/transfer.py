@@ -163,10 +163,7 @@ def with_env_overrides(cfg: DictConfig, overrides: Mapping[str, Any]) -> DictCon
     if unknown:
         raise ValueError(f"env setting(s) {unknown} cannot change in a zero-shot evaluation; the cell settings "
                          f"of this run are {allowed} (the scenario picks the parts and boards)")
-    cfg = cfg.copy()
-    for key, value in overrides.items():
-        cfg.env[key] = value
-    return cfg
+    return OmegaConf.merge(cfg, {"env": dict(overrides)})
 
 
 # --- running ------------------------------------------------------------------------------------------
