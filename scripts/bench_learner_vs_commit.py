@@ -7,6 +7,15 @@ repo root, see pyproject.toml), and runs the two ``bench_learner.py --json`` in 
 times each, so slow drift hits both alike. Per key it reports the median updates/s of each side and their
 ratio (``ratio`` > 1: faster now), and the median and range of the per-round ratios (each round's two runs
 ran back to back). On a shared host consecutive runs of the same code can differ by 2x: use several rounds.
+The order within a round alternates (now, base; base, now; ...: ``round_order``), so a host whose load drifts
+over the run, e.g. one settling after a job ended, does not favour the side that always runs second; use an
+even number of rounds for a balanced design.
+
+``--clock cpu`` times each side by its process' CPU time instead of the wall clock: ``time.perf_counter`` in the
+tree's bench_learner.py reads ``time.process_time`` (both sides' scripts time with it, the base's unchanged), so
+other jobs on the host, which cost this process wall time but no CPU time, barely move the rates; the cache and
+memory-bandwidth contention they cause still does. For a host that is busy with training runs; with
+``--threads 1`` the CPU time is the update's own compute plus the Python around it.
 
     python scripts/bench_learner_vs_commit.py --base 789cc3c --rounds 2 --out results/benchmarks/x.json \\
         --keys sac_state_updates_per_s sac_pixels_updates_per_s -- --channels cpu --threads 1
@@ -35,6 +44,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -63,10 +73,29 @@ def only_args(tree: Path, keys: list[str] | None) -> list[str]:
     return ["--only", *known]
 
 
-def run_bench(tree: Path, package_root: Path, bench_args: list[str]) -> dict:
+class _CPUClockTime:
+    """The ``time`` module, with ``perf_counter`` reading this process' CPU time (``--clock cpu``)."""
+
+    perf_counter = staticmethod(time.process_time)
+
+    def __getattr__(self, name: str):
+        return getattr(time, name)
+
+
+def run_with_cpu_clock(tree: Path, bench_args: list[str]) -> None:
+    """Run in a subprocess by :func:`run_bench`: the tree's bench_learner.py, its timer reading CPU time."""
+    sys.path.insert(0, str(tree / "scripts"))
+    import bench_learner
+
+    bench_learner.time = _CPUClockTime()
+    bench_learner.main(["--json", *bench_args])
+
+
+def run_bench(tree: Path, package_root: Path, bench_args: list[str], clock: str = "wall") -> dict:
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(package_root), env.get("PYTHONPATH")]))
-    cmd = [sys.executable, str(tree / "scripts" / "bench_learner.py"), "--json", *bench_args]
+    cmd = [sys.executable, str(tree / "scripts" / "bench_learner.py"), "--json", *bench_args] if clock == "wall" \
+        else [sys.executable, __file__, "--cpu-clock-tree", str(tree), "--", *bench_args]
     proc = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed in {tree} (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
@@ -123,6 +152,11 @@ def run_op_counts(tree: Path, package_root: Path, bench_args: list[str]) -> dict
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def round_order(labels: list[str], round_index: int) -> list[str]:
+    """The sides' order in round ``round_index`` (from 0): as given in even rounds, reversed in odd ones."""
+    return list(labels) if round_index % 2 == 0 else list(reversed(labels))
+
+
 def op_count_changes(now: dict[str, dict[str, float]], base: dict[str, dict[str, float]],
                      pairs: dict[str, str]) -> dict[str, dict[str, list[float]]]:
     """Per key, {op: [calls per update at base, now]} for every op whose count differs (absent: 0)."""
@@ -154,16 +188,22 @@ def compare(now: list[dict], base: list[dict], pairs: dict[str, str]) -> dict[st
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--base", default=None, help="git commit (or ref) to compare against (required)")
-    p.add_argument("--rounds", type=int, default=2, help="runs of each side, alternating")
+    p.add_argument("--rounds", type=int, default=2, help="runs of each side; the order within a round alternates")
     p.add_argument("--pair", action="append", default=[], metavar="NOW=BASE", help="key now = key at base")
     p.add_argument("--out", type=Path, default=None, help="write the JSON here")
     p.add_argument("--keys", nargs="+", default=None, help="measurements to run (default: all)")
     p.add_argument("--op-counts", action="store_true", help="also profile each side once: op_count_changes")
+    p.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                   help="time the updates by the wall clock or by the bench process' CPU time (busy host)")
     p.add_argument("--profile-tree", type=Path, default=None, help=argparse.SUPPRESS)  # run_op_counts' subprocess
+    p.add_argument("--cpu-clock-tree", type=Path, default=None, help=argparse.SUPPRESS)  # run_bench's, --clock cpu
     p.add_argument("bench_args", nargs="*", help="arguments for bench_learner.py (after --)")
     args = p.parse_args(argv)
     if args.profile_tree is not None:
         print(json.dumps(profile_op_counts(args.profile_tree, args.bench_args)))
+        return {}
+    if args.cpu_clock_tree is not None:
+        run_with_cpu_clock(args.cpu_clock_tree, args.bench_args)
         return {}
     if args.base is None:
         p.error("--base is required: the commit to compare against")
@@ -191,9 +231,10 @@ def main(argv=None) -> dict:
                      "base": (tree, package_root_for(tree, Path(tmp) / "pkg_base"), only_args(tree, base_keys))}
             runs: dict[str, list[dict]] = {label: [] for label in sides}
             for i in range(args.rounds):
-                for label, (where, pkg, only) in sides.items():
+                for label in round_order(list(sides), i):
+                    where, pkg, only = sides[label]
                     print(f"# round {i + 1}/{args.rounds}: {label}", file=sys.stderr, flush=True)
-                    runs[label].append(run_bench(where, pkg, [*args.bench_args, *only]))
+                    runs[label].append(run_bench(where, pkg, [*args.bench_args, *only], args.clock))
             ops = {label: run_op_counts(where, pkg, [*args.bench_args, *only])
                    for label, (where, pkg, only) in sides.items()} if args.op_counts else None
         finally:
@@ -201,7 +242,8 @@ def main(argv=None) -> dict:
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
     dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO,
                                 capture_output=True, text=True).stdout.strip())
-    result = {"head": head, "head_has_uncommitted_changes": dirty, "base": base_commit, "rounds": args.rounds,
+    result = {"head": head, "head_has_uncommitted_changes": dirty, "base": base_commit, "rounds": args.rounds, "clock": args.clock,
+              "round_orders": [round_order(["now", "base"], i) for i in range(args.rounds)],
               "loadavg_1min_before_after": [round(load_before[0], 2), round(os.getloadavg()[0], 2)],
               "bench_args": args.bench_args,
               "keys": compare(runs["now"], runs["base"], pairs), "now_runs": runs["now"], "base_runs": runs["base"]}

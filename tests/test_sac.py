@@ -9,6 +9,7 @@ import importlib.util
 import json
 import math
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -350,11 +351,28 @@ def test_bench_learner_smoke(capsys):
     assert {"threads", "device"} <= result.keys()
 
 
-def test_bench_learner_vs_commit_times_both_trees_and_pairs_renamed_keys(tmp_path, capsys):
+def _bench_learner_vs_commit():
     path = Path(__file__).resolve().parents[1] / "scripts" / "bench_learner_vs_commit.py"
     spec = importlib.util.spec_from_file_location("bench_learner_vs_commit", path)
     vs = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(vs)
+    return vs
+
+
+def test_bench_learner_vs_commit_cpu_clock_ignores_time_spent_off_cpu(tmp_path):
+    vs = _bench_learner_vs_commit()
+    clock = vs._CPUClockTime()
+    wall0, cpu0 = time.perf_counter(), clock.perf_counter()
+    time.sleep(0.3)  # another job holding the core: wall time passes, this process' CPU time does not
+    assert time.perf_counter() - wall0 >= 0.3 and clock.perf_counter() - cpu0 < 0.1
+    assert clock.monotonic is time.monotonic  # the rest of the time module is the real one
+    bench = "--updates 1 --warmup 1 --batch 8 --channels cpu --specs synthetic --only sac_state_updates_per_s"
+    out = vs.run_bench(vs.REPO, vs.package_root_for(vs.REPO, tmp_path / "pkg"), bench.split(), clock="cpu")
+    assert out["sac_state_updates_per_s"] > 0 and out["batch"] == 8
+
+
+def test_bench_learner_vs_commit_times_both_trees_and_pairs_renamed_keys(tmp_path, capsys):
+    vs = _bench_learner_vs_commit()
     bench = "--updates 1 --warmup 1 --batch 8 --image-size 16 --channels cpu --specs synthetic"
     keys = ["sac_state_updates_per_s", "mvdeepmdp_pixels_updates_per_s", "no_such_key_updates_per_s"]
     out = tmp_path / "vs.json"
@@ -364,6 +382,9 @@ def test_bench_learner_vs_commit_times_both_trees_and_pairs_renamed_keys(tmp_pat
     assert set(result["base_runs"][0]) & vs.measurements_of(vs.REPO) == {"sac_state_updates_per_s"}
     assert json.loads(out.read_text())["keys"] == result["keys"]
     assert len(result["now_runs"]) == len(result["base_runs"]) == 1
+    assert result["round_orders"] == [["now", "base"]]
+    # counterbalanced rounds: the side that runs first alternates, so a drifting host load favours neither
+    assert [vs.round_order(["now", "base"], i) for i in range(4)] == [["now", "base"], ["base", "now"]] * 2
     for key, row in result["keys"].items():
         assert row["now"] == round(result["now_runs"][0][key], 4) > 0
         assert row["base"] == round(result["base_runs"][0][row["base_key"]], 4) > 0
