@@ -91,15 +91,20 @@ def run_with_cpu_clock(tree: Path, bench_args: list[str]) -> None:
     bench_learner.main(["--json", *bench_args])
 
 
-def run_bench(tree: Path, package_root: Path, bench_args: list[str], clock: str = "wall") -> dict:
+def run_json(cmd: list[str], tree: Path, package_root: Path) -> dict:
+    """``cmd`` in ``tree`` with ``package_root`` first on PYTHONPATH; its last stdout line, parsed as JSON."""
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(package_root), env.get("PYTHONPATH")]))
-    cmd = [sys.executable, str(tree / "scripts" / "bench_learner.py"), "--json", *bench_args] if clock == "wall" \
-        else [sys.executable, __file__, "--cpu-clock-tree", str(tree), "--", *bench_args]
     proc = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed in {tree} (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def run_bench(tree: Path, package_root: Path, bench_args: list[str], clock: str = "wall") -> dict:
+    cmd = [sys.executable, str(tree / "scripts" / "bench_learner.py"), "--json", *bench_args] if clock == "wall" \
+        else [sys.executable, __file__, "--cpu-clock-tree", str(tree), "--", *bench_args]
+    return run_json(cmd, tree, package_root)
 
 
 COMPUTE_OPS = ("aten::convolution", "aten::convolution_backward", "aten::addmm", "aten::mm", "aten::bmm",
@@ -143,13 +148,7 @@ def profile_op_counts(tree: Path, bench_args: list[str]) -> dict[str, dict[str, 
 
 
 def run_op_counts(tree: Path, package_root: Path, bench_args: list[str]) -> dict[str, dict[str, float]]:
-    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(package_root), env.get("PYTHONPATH")]))
-    cmd = [sys.executable, __file__, "--profile-tree", str(tree), "--", *bench_args]
-    proc = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed in {tree} (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    return run_json([sys.executable, __file__, "--profile-tree", str(tree), "--", *bench_args], tree, package_root)
 
 
 def round_order(labels: list[str], round_index: int) -> list[str]:
@@ -230,8 +229,9 @@ def main(argv=None) -> dict:
             sides = {"now": (REPO, package_root_for(REPO, Path(tmp) / "pkg_now"), only_args(REPO, args.keys)),
                      "base": (tree, package_root_for(tree, Path(tmp) / "pkg_base"), only_args(tree, base_keys))}
             runs: dict[str, list[dict]] = {label: [] for label in sides}
-            for i in range(args.rounds):
-                for label in round_order(list(sides), i):
+            orders = [round_order(list(sides), i) for i in range(args.rounds)]
+            for i, order in enumerate(orders):
+                for label in order:
                     where, pkg, only = sides[label]
                     print(f"# round {i + 1}/{args.rounds}: {label}", file=sys.stderr, flush=True)
                     runs[label].append(run_bench(where, pkg, [*args.bench_args, *only], args.clock))
@@ -243,7 +243,7 @@ def main(argv=None) -> dict:
     dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO,
                                 capture_output=True, text=True).stdout.strip())
     result = {"head": head, "head_has_uncommitted_changes": dirty, "base": base_commit, "rounds": args.rounds, "clock": args.clock,
-              "round_orders": [round_order(["now", "base"], i) for i in range(args.rounds)],
+              "round_orders": orders,
               "loadavg_1min_before_after": [round(load_before[0], 2), round(os.getloadavg()[0], 2)],
               "bench_args": args.bench_args,
               "keys": compare(runs["now"], runs["base"], pairs), "now_runs": runs["now"], "base_runs": runs["base"]}
