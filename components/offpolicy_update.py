@@ -14,7 +14,8 @@ Per update ``n`` (counted from 1) on one sampled batch::
                     one's with L_Q's where they share no parameter: ``one_backward``); clip; its optimizer step
     4. actor, alpha lines 14-15, every `actor_update_every` updates: the representation is recomputed with
                     the updated parameters (no graph: SAC-AE, no actor gradient into the representation)
-                    and SACLoss.actor_loss / alpha_loss run on it with the updated critic
+                    and SACLoss.actor_loss / alpha_loss run on it with the updated critic; one backward of
+                    L_pi + L_alpha (disjoint parameters), then the actor step, then the temperature step
     5. targets      line 16: SoftUpdate (Polyak) of the target critics, every update
 
 Who trains the representation. ``critic_trains_representation=True`` (default, SAC-AE / DBC style; §3.4
@@ -310,9 +311,16 @@ class OffPolicyUpdater:
             log_prob = meta_a["log_prob"]
             loss_alpha = sac_alpha_loss(sac, log_prob, td_actor)
             self._check_finite({"loss_actor": loss_actor, "loss_alpha": loss_alpha}, n, applied)
-            self._step("actor", self.actor_optimizer, loss_actor, n, stats, applied)
-            if self.alpha_optimizer is not None:
-                self._step("alpha", self.alpha_optimizer, loss_alpha, n, stats, applied)
+            if self.alpha_optimizer is None:
+                self._step("actor", self.actor_optimizer, loss_actor, n, stats, applied)
+            else:
+                # L_pi reads alpha detached and L_alpha reads log_prob detached (SACLoss), so one backward of the
+                # sum gives each optimizer exactly its own gradient and saves an autograd call per actor update
+                self.actor_optimizer.zero_grad(set_to_none=True)  # drop any gradient an earlier step left
+                self.alpha_optimizer.zero_grad(set_to_none=True)
+                (loss_actor + loss_alpha).backward()
+                self._step("actor", self.actor_optimizer, None, n, stats, applied)
+                self._step("alpha", self.alpha_optimizer, None, n, stats, applied)
             stats.update(loss_actor=float(loss_actor.detach()), loss_alpha=float(loss_alpha.detach()),
                          alpha=float(sac.log_alpha.detach().exp()), entropy=float(-log_prob.detach().mean()))
 

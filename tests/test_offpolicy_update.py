@@ -171,6 +171,35 @@ def test_sac_steps_follow_algorithm_7_and_the_actor_sees_the_updated_encoder(env
     assert torch.equal(actor_input, after) and not torch.equal(actor_input, before)
 
 
+@pytest.mark.parametrize("pixels", [True, False], ids=["pixels", "state"])
+def test_one_actor_and_alpha_backward_gives_each_its_own_gradient(env, sac_batch, pixels):
+    """The updater backpropagates L_pi + L_alpha once: the actor's gradient must equal d L_pi / d theta alone and
+    the temperature's d L_alpha / d log_alpha alone (computed here on the same graph before that backward)."""
+    _, up = _sac(env, pixels=pixels)
+    sac = up.loss
+    actor_params = [p for g in up.actor_optimizer.param_groups for p in g["params"]]
+    reference = {}
+    actor_loss = sac.actor_loss
+
+    def recording_actor_loss(td):
+        loss_actor, meta = actor_loss(td)
+        reference["actor"] = torch.autograd.grad(loss_actor, actor_params, retain_graph=True, allow_unused=True)
+        loss_alpha = sac_alpha_loss(sac, meta["log_prob"], td)
+        reference["alpha"] = torch.autograd.grad(loss_alpha, [sac.log_alpha], retain_graph=True)
+        return loss_actor, meta
+
+    sac.actor_loss = recording_actor_loss
+    up.update(sac_batch.clone())  # update 1: critic only
+    assert not reference
+    up.update(sac_batch.clone())
+    grads = [p.grad for p in actor_params]
+    assert sum(g is not None and bool(g.abs().sum() > 0) for g in grads) >= len(grads) // 2
+    for got, want in zip(grads, reference["actor"]):
+        torch.testing.assert_close(got, torch.zeros_like(got) if want is None else want)
+    torch.testing.assert_close(sac.log_alpha.grad, reference["alpha"][0])
+    assert float(reference["alpha"][0].abs()) > 0
+
+
 # ------------------------------------------------------------------------------------------ pieces
 
 
