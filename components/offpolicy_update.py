@@ -311,15 +311,12 @@ class OffPolicyUpdater:
             log_prob = meta_a["log_prob"]
             loss_alpha = sac_alpha_loss(sac, log_prob, td_actor)
             self._check_finite({"loss_actor": loss_actor, "loss_alpha": loss_alpha}, n, applied)
-            if self.alpha_optimizer is None:
-                self._step("actor", self.actor_optimizer, loss_actor, n, stats, applied)
-            else:
-                # L_pi reads alpha detached and L_alpha reads log_prob detached (SACLoss), so one backward of the
-                # sum gives each optimizer exactly its own gradient and saves an autograd call per actor update
-                self.actor_optimizer.zero_grad(set_to_none=True)  # drop any gradient an earlier step left
-                self.alpha_optimizer.zero_grad(set_to_none=True)
-                (loss_actor + loss_alpha).backward()
-                self._step("actor", self.actor_optimizer, None, n, stats, applied)
+            # L_pi reads alpha detached and L_alpha reads log_prob detached (SACLoss): one backward of the sum gives
+            # each optimizer exactly its own gradient (both were zeroed above; the critic's target runs without
+            # graph, so no earlier step left one on the actor). A fixed alpha's L_alpha has no graph.
+            (loss_actor + loss_alpha).backward()
+            self._step("actor", self.actor_optimizer, None, n, stats, applied)
+            if self.alpha_optimizer is not None:
                 self._step("alpha", self.alpha_optimizer, None, n, stats, applied)
             stats.update(loss_actor=float(loss_actor.detach()), loss_alpha=float(loss_alpha.detach()),
                          alpha=float(sac.log_alpha.detach().exp()), entropy=float(-log_prob.detach().mean()))
