@@ -373,12 +373,14 @@ class MVDeepMDPLoss(LossModule):
 def make_representation_optimizer(
     model: nn.Module, *, lr: float = 3e-4, betas: Sequence[float] = (0.9, 0.999), weight_decay: float = 0.01
 ) -> torch.optim.AdamW:
-    """AdamW over Phi (Table A.2: lr 3e-4, betas (0.9, 0.999), weight_decay 0.01)."""
+    """AdamW over Phi (Table A.2: lr 3e-4, betas (0.9, 0.999), weight_decay 0.01); fused as SAC's Adam
+    (:func:`peginsert.components.sac.make_sac_optimizers`)."""
     return torch.optim.AdamW(
         [p for p in model.parameters() if p.requires_grad],
         lr=lr,
         betas=tuple(betas),
         weight_decay=weight_decay,
+        fused=True,
     )
 
 
