@@ -479,6 +479,7 @@ CH4_VARIANT_SEEDS ?= 0 1
 # Which variants a target trains (e.g. `make results-ch4-fusion CH4_FUSIONS=naive CH4_SEEDS=0`).
 CH4_FUSIONS ?= poe moe naive
 CH4_ABLATIONS ?= no_reward no_views no_joint_gpoe
+CH4_STATE_PROCESSINGS ?= concat symlog
 ch4_variant = $(EXPERIMENT) $(1) --seeds $(2) --jobs $(CH4_JOBS) --scenarios transferability $(4) \
 	--scenario-trials $(CH4_SCENARIO_TRIALS) -- $(MVDEEPMDP_CH4_REALISTIC) $(3) uncertainty=realistic \
 	eval.trials=$(CH4_EVAL_TRIALS) $(CH4_SAC_PROTOCOL) train.save_buffer=true
@@ -513,7 +514,7 @@ results-ch4-ablation: setup
 	for a in $(CH4_ABLATIONS); do \
 		$(call ch4_variant,mvdeepmdp_$${a}_realistic_ch4,$(CH4_VARIANT_SEEDS),ablation=$$a) || exit 1; done
 results-ch4-state-processing: setup
-	for p in concat symlog; do \
+	for p in $(CH4_STATE_PROCESSINGS); do \
 		$(call ch4_variant,mvdeepmdp_$${p}_realistic_ch4,$(CH4_VARIANT_SEEDS),state_processing=$$p) || exit 1; done
 # The figures from the committed results (Figs. 4.5/4.7/4.8 curves: rolling training success; bars: Table 4.2
 # zero-shot; Fig. 4.6: t-SNE + part silhouette of the fusions' and DeepMDP's latents, one panel per seed). Each
