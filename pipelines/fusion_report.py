@@ -22,10 +22,10 @@ import numpy as np
 
 from peginsert.envs.catalogue import catalogue_order
 from peginsert.pipelines.evaluation import load_rows
-from peginsert.pipelines.report import config_path, first_reaching, load_run, plot_learning_curves
+from peginsert.pipelines.report import SUCCESS_KEY, config_path, first_reaching, load_run, plot_learning_curves
 
 __all__ = ["GROUP_KEYS", "group_runs", "plot_transfer_success", "run_config", "run_label", "success_table",
-           "write_fusion_report"]
+           "summary_markdown", "write_fusion_report"]
 
 GROUP_KEYS = ("fusion", "ablation", "state_processing", "pipeline")
 
@@ -95,6 +95,37 @@ def _markdown_rates(group_by: str, columns: Sequence[str], table: Mapping[str, M
     return lines
 
 
+def _mean_range(values: Sequence[float], fmt: str = ".0f") -> str:
+    """``mean (min-max)``, or the value alone for one run; ``-`` for none."""
+    v = np.asarray([x for x in values if np.isfinite(x)], dtype=float)
+    if not v.size:
+        return "-"
+    return format(v.mean(), fmt) if v.size == 1 else f"{v.mean():{fmt}} ({v.min():{fmt}}-{v.max():{fmt}})"
+
+
+def summary_markdown(groups: Mapping[str, Sequence[Mapping]], group_by: str, histories: Mapping[str, Sequence],
+                     scenario: str = "transferability") -> list[str]:
+    """One row per group, one number per run folded into ``mean (min-max)`` over its runs (seeds): TC1 and the
+    mean over test cases on the training part, the mean over the parts of ``scenario``, and the rolling training
+    success at the last logged step of ``histories`` (the curves' window). For the README (table.md)."""
+
+    def rate(rows, column, value=None):
+        vals = [float(r["success_rate"]) for r in rows if value is None or str(r[column]) == value]
+        return 100 * float(np.mean(vals)) if vals else float("nan")
+
+    lines = [f"| {group_by} | seeds | TC1 [%] | TC1 per seed | TC1-7 mean [%] | {scenario} mean [%] | "
+             "rolling training success at the end |", "|---|---|---|---|---|---|---|"]
+    for label, runs in groups.items():
+        tc1 = [rate(run["rows"], "test_case", "1") for run in runs]
+        final = [h[-1].get(SUCCESS_KEY, float("nan")) if h else float("nan") for h in histories[label]]
+        lines.append(f"| {label} | {len(runs)} | {_mean_range(tc1)} | "
+                     + ", ".join("-" if not np.isfinite(v) else f"{v:.0f}" for v in tc1)
+                     + f" | {_mean_range([rate(run['rows'], 'test_case') for run in runs], '.1f')}"
+                     f" | {_mean_range([rate(run['transfer_rows'], 'part') for run in runs], '.1f')}"
+                     f" | {_mean_range(final, '.2f')} |")
+    return lines
+
+
 def plot_transfer_success(parts: Sequence[str], table: Mapping[str, Mapping[str, Sequence[float]]],
                           path: str | Path) -> Path:
     """Grouped bars: x = part, one bar per group (mean over seeds) with min-max error bars."""
@@ -128,7 +159,8 @@ def plot_transfer_success(parts: Sequence[str], table: Mapping[str, Mapping[str,
 
 def write_fusion_report(run_dirs: Sequence[str | Path], out_dir: str | Path, *, group_by: str = "fusion",
                         scenario: str = "transferability", max_env_steps: int | None = None) -> Path:
-    """report.md + learning_curves.png (+ transfer.png when transfer eval.csv files exist)."""
+    """report.md + learning_curves.png (+ transfer.png when transfer eval.csv files exist), and table.md: the
+    one-row-per-group summary that the README includes (scripts/readme_tables.py)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     groups = group_runs(run_dirs, group_by, scenario)
@@ -159,4 +191,8 @@ def write_fusion_report(run_dirs: Sequence[str | Path], out_dir: str | Path, *, 
         lines += ["", f"(no `<run>/transfer/{scenario}/eval.csv` found: run scripts/transfer_eval.py first)"]
     path = out_dir / "report.md"
     path.write_text("\n".join(lines) + "\n")
+    steps = f", curves to {max_env_steps} env steps" if max_env_steps is not None else ""
+    summary = [f"**MVDeepMDP by {group_by}**: success rate [%] and rolling training success, mean (min-max) over "
+               f"seeds{steps} (`{path.as_posix()}`)", "", *summary_markdown(groups, group_by, histories, scenario)]
+    (out_dir / "table.md").write_text("\n".join(summary) + "\n")
     return path

@@ -22,7 +22,8 @@ no success has no time); `-` when no replicate has a value. Success rates in %, 
 times in s with two decimals.
 
 A folder without evaluation rows that holds a `table.md` (an aggregate written by a report script, e.g.
-`scripts/aggregate_results.py`) is included as that file says, so its figures too come from results/.
+`scripts/aggregate_results.py`) is included as that file says, so its figures too come from results/. A block
+name may name a nested folder, `results:chapter4/fig4_5` for `results/chapter4/fig4_5/`.
 """
 
 from __future__ import annotations
@@ -45,7 +46,8 @@ __all__ = ["Block", "EXPERIMENTS", "check", "experiment_block", "experiment_rows
 EXPERIMENTS = ("baselines_thesis", "baselines_realistic", "sac_state_thesis", "sac_cpu_thesis",
                "sac_state_realistic", "sac_cpu_realistic")
 
-_NAME = r"[A-Za-z0-9][A-Za-z0-9_.-]*"
+# a folder under results/, nested folders joined by "/" (e.g. chapter4/fig4_5)
+_NAME = r"[A-Za-z0-9][A-Za-z0-9_.-]*(?:/[A-Za-z0-9][A-Za-z0-9_.-]*)*"
 _OPEN = re.compile(rf"^<!-- results:({_NAME}) -->$")
 _CLOSE = re.compile(rf"^<!-- /results:({_NAME}) -->$")
 _FENCE = re.compile(r"^(```|~~~)")

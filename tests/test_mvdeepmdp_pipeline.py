@@ -282,6 +282,12 @@ def test_fusion_report_tables_mean_and_range_over_seeds(tmp_path):
     assert "| poe | 80 (60-100) | 30 (20-40) | 55.0 |" in report
     assert "| fusion | part2 | part10 | mean |" in report and "| poe | 30 (20-40) | 80 (60-100) | 55.0 |" in report
     assert "| moe | 0 (0-0) | 0 (0-0) | 0.0 |" in report and "| fusion | TC1 | TC2 | mean |" in report
+    # table.md, one row per group: poe TC1 per seed 60, 100; mean over test cases per seed (60+20)/2 = 40 and
+    # (100+40)/2 = 70; over parts likewise; rolling success at the last step 0.6 and 1.0; one run: no range
+    table = (tmp_path / "report" / "table.md").read_text().splitlines()
+    assert table[2].startswith("| fusion | seeds | TC1 [%] | TC1 per seed |")
+    assert table[4:] == ["| poe | 2 | 80 (60-100) | 60, 100 | 55.0 (40.0-70.0) | 55.0 (40.0-70.0) | 0.80 (0.60-1.00) |",
+                         "| moe | 1 | 0 | 0 | 0.0 | 0.0 | 0.00 |"]
 
 
 def test_perception_probe_reads_the_frozen_camera_encoders_of_a_run(trained_run):

@@ -210,3 +210,17 @@ def test_an_aggregate_folder_is_included_from_its_table(results, tmp_path):
                                                    "<!-- /results:aggregate_x -->"]
     (agg / "table.md").write_text("| Method | IQM |\n|---|---|\n| A | 91 [80, 95] |\n")
     assert "+| A | 91 [80, 95] |" in check(readme, results)
+
+
+def test_a_nested_folder_is_named_by_its_path(results, tmp_path):
+    nested = results / "chapter_x" / "fig_y"
+    nested.mkdir(parents=True)
+    (nested / "table.md").write_text("| fusion | TC1 [%] |\n|---|---|\n| gpoe | 48 (33-57) |\n")
+    readme = tmp_path / "README.md"
+    readme.write_text("<!-- results:chapter_x/fig_y -->\n<!-- /results:chapter_x/fig_y -->\n")
+    assert [b.name for b in find_blocks(readme.read_text())] == ["chapter_x/fig_y"]
+    assert update(readme, results)
+    assert "from results/chapter_x/fig_y/" in readme.read_text()
+    assert readme.read_text().splitlines()[-2] == "| gpoe | 48 (33-57) |"
+    with pytest.raises(ValueError, match="never closed"):  # a name ending in "/" is no marker of either kind
+        find_blocks("<!-- results:chapter_x/ -->\n<!-- results:a -->\n")
