@@ -22,7 +22,13 @@ import numpy as np
 
 from peginsert.envs.catalogue import catalogue_order
 from peginsert.pipelines.evaluation import load_rows
-from peginsert.pipelines.report import SUCCESS_KEY, config_path, first_reaching, load_run, plot_learning_curves
+from peginsert.pipelines.report import (
+    SUCCESS_KEY,
+    config_path,
+    first_reaching,
+    load_run,
+    plot_learning_curves,
+)
 
 __all__ = ["GROUP_KEYS", "group_runs", "plot_transfer_success", "run_config", "run_label", "success_table",
            "summary_markdown", "write_fusion_report"]
