@@ -519,6 +519,8 @@ results-ch4-state-processing: setup
 # The figures from the committed results (Figs. 4.5/4.7/4.8 curves: rolling training success; bars: Table 4.2
 # zero-shot; Fig. 4.6: t-SNE + part silhouette of the fusions' and DeepMDP's latents, one panel per seed). Each
 # figure takes the variants that results/ holds so far (the gPoE / none / independent member is the MVDeepMDP row).
+# Each writes table.md beside its report, which the README includes (block results:chapter4/fig4_N; Fig. 4.8's
+# block goes in once its first concat / symlog run exists, as a block without its folder is an error).
 CH4_GPOE := mvdeepmdp_beta_perdim_realistic_l2mm_3updates
 ch4_results = $(wildcard $(addprefix results/,$(CH4_GPOE) $(1)))
 ch4_figure = $(if $(word 2,$(call ch4_results,$(1))),$(PY) scripts/fusion_report.py $(call ch4_results,$(1)) \
