@@ -287,9 +287,9 @@ def make_sac_optimizers(
     actor_params = _unique_params(loss.actor_network_params.values(True, True), exclude=enc)
     if not critic_params or not actor_params:
         raise ValueError("found no trainable critic or actor parameters in the loss")
-    # fused=True: torch's one-kernel Adam over every tensor, not a Python loop of per-tensor ops (the loop's
-    # overhead was state SAC's gap to 789cc3c: results/benchmarks/bench_learner_vs_789cc3c_state_cpuclock.json);
-    # it differs from the loop by float rounding only
+    # fused=True: torch's one-kernel Adam over every tensor, not a Python loop of per-tensor ops; with it state SAC
+    # went from 0.975 to 1.005 of 789cc3c's update rate (results/benchmarks/bench_learner_vs_789cc3c_state_cpuclock
+    # *_before_fused.json and .json, +-5 % per round); it differs from the loop by float rounding only
     critic = torch.optim.Adam(critic_params, lr=lr, betas=tuple(betas), fused=True)
     actor = torch.optim.Adam(actor_params, lr=lr if actor_lr is None else actor_lr, betas=tuple(betas), fused=True)
     alpha = None
