@@ -7,7 +7,10 @@ seeds, min-max band; ``history.json``), optionally truncated at ``max_env_steps`
 at 20000 / 10000 env steps). Tables: success per test case on the training part (``<run>/eval.csv``)
 and per part of a transfer scenario. Bottom: zero-shot success per part of the transfer scenario (the
 ``<run>/transfer/<scenario>/eval.csv`` files written by scripts/transfer_eval.py; default the
-second test scenario, transferability), mean over seeds with min-max error bars. Committed results folders
+second test scenario, transferability), mean over seeds with min-max error bars. Below each table, rliable's IQM
+and mean with 95 % stratified-bootstrap CIs over seeds x conditions (test cases, or parts) and the probability
+that the reference group (default the first: the full model, gPoE / none / independent) improves on each other
+group (:mod:`peginsert.pipelines.rliable_stats`). Committed results folders
 (``results/<experiment>/seed*/``: ``config.yaml``, ``history.csv``) read like run directories.
 
     python scripts/fusion_report.py multirun/train/2026-12-14_06-00-00 --group-by fusion --out outputs/fig4_5
@@ -29,9 +32,10 @@ from peginsert.pipelines.report import (
     load_run,
     plot_learning_curves,
 )
+from peginsert.pipelines.rliable_stats import aggregate, improvement, score_matrices
 
-__all__ = ["GROUP_KEYS", "group_runs", "plot_transfer_success", "run_config", "run_label", "success_table",
-           "summary_markdown", "write_fusion_report"]
+__all__ = ["GROUP_KEYS", "group_intervals", "group_runs", "interval_markdown", "plot_transfer_success", "run_config",
+           "run_label", "success_table", "summary_markdown", "write_fusion_report"]
 
 GROUP_KEYS = ("fusion", "ablation", "state_processing", "pipeline")
 
@@ -101,6 +105,58 @@ def _markdown_rates(group_by: str, columns: Sequence[str], table: Mapping[str, M
     return lines
 
 
+def group_intervals(groups: Mapping[str, Sequence[Mapping]], rows_key: str, reference: str, *, reps: int = 2000,
+                    seed: int = 0) -> tuple[dict, dict]:
+    """``(aggregate, improvement)`` of :mod:`rliable_stats` over each group's runs x conditions of ``rows_key``
+    (a group is a method, a run one replicate); runs without such rows are left out. Raises ValueError when the
+    runs left do not share one condition set."""
+    pairs = [(f"{i:03d}", {**row, "method": label}) for label, runs in groups.items()
+             for i, run in enumerate(runs) for row in run[rows_key]]
+    if not pairs:
+        return {}, {}
+    scores, _ = score_matrices(pairs)
+    agg = aggregate(scores, reps=reps, seed=seed)
+    return agg, improvement(scores, reference, reps=reps, seed=seed) if reference in scores else {}
+
+
+def _ci(triple: Sequence[float]) -> str:
+    point, lo, hi = (100 * float(v) for v in triple)
+    return f"{point:.1f} [{lo:.1f}, {hi:.1f}]"
+
+
+def interval_markdown(group_by: str, agg: Mapping, imp: Mapping, reference: str) -> list[str]:
+    """Rows ``| label | runs | conditions | IQM [CI] | mean [CI] | P(reference > label) [CI] |`` in percent."""
+    lines = [f"| {group_by} | runs | conditions | IQM [%] [95 % CI] | mean [%] [95 % CI] | "
+             f"P({reference} > {group_by}) [%] [95 % CI] |", "|---|---|---|---|---|---|"]
+    for label, entry in agg.items():
+        lines.append(f"| {label} | {entry['runs']} | {entry['conditions']} | {_ci(entry['iqm'])} | "
+                     f"{_ci(entry['mean'])} | {_ci(imp[label]) if label in imp else '-'} |")
+    return lines
+
+
+def _interval_section(groups, rows_key: str, group_by: str, reference: str, what: str,
+                      intervals: tuple[dict, dict] | ValueError | None = None) -> list[str]:
+    """The report's interval table (`intervals`: :func:`group_intervals`' result, or the error it raised, when
+    already computed)."""
+    if intervals is None:
+        intervals = _try_intervals(groups, rows_key, reference)
+    if isinstance(intervals, ValueError):  # runs evaluated on different conditions: no pooled statistic
+        return ["", f"(no intervals over {what}: {intervals})"]
+    agg, imp = intervals
+    if not agg:
+        return []
+    return ["", f"rliable over seeds x {what}: IQM and mean with 95 % stratified-bootstrap CIs, probability of "
+                f"improvement of {reference} (a group with one seed has a zero-width CI: its spread is unknown)",
+            "", *interval_markdown(group_by, agg, imp, reference)]
+
+
+def _try_intervals(groups, rows_key: str, reference: str) -> tuple[dict, dict] | ValueError:
+    try:
+        return group_intervals(groups, rows_key, reference)
+    except ValueError as e:
+        return e
+
+
 def _mean_range(values: Sequence[float], fmt: str = ".0f") -> str:
     """``mean (min-max)``, or the value alone for one run; ``-`` for none."""
     v = np.asarray([x for x in values if np.isfinite(x)], dtype=float)
@@ -110,17 +166,20 @@ def _mean_range(values: Sequence[float], fmt: str = ".0f") -> str:
 
 
 def summary_markdown(groups: Mapping[str, Sequence[Mapping]], group_by: str, histories: Mapping[str, Sequence],
-                     scenario: str = "transferability") -> list[str]:
+                     scenario: str = "transferability", transfer_iqm: Mapping[str, Sequence[float]] | None = None
+                     ) -> list[str]:
     """One row per group, one number per run folded into ``mean (min-max)`` over its runs (seeds): TC1 and the
     mean over test cases on the training part, the mean over the parts of ``scenario``, and the rolling training
-    success at the last logged step of ``histories`` (the curves' window). For the README (table.md)."""
+    success at the last logged step of ``histories`` (the curves' window); with `transfer_iqm` ({label: [point,
+    low, high]} in [0, 1]) a last column with rliable's IQM over the parts and its 95 % CI. For the README."""
 
     def rate(rows, column, value=None):
         vals = [float(r["success_rate"]) for r in rows if value is None or str(r[column]) == value]
         return 100 * float(np.mean(vals)) if vals else float("nan")
 
+    iqm_head = f" {scenario} IQM [%] [95 % CI] |" if transfer_iqm is not None else ""
     lines = [f"| {group_by} | seeds | TC1 [%] | TC1 per seed | TC1-7 mean [%] | {scenario} mean [%] | "
-             "rolling training success at the end |", "|---|---|---|---|---|---|---|"]
+             f"rolling training success at the end |{iqm_head}", "|---" * (7 + bool(iqm_head)) + "|"]
     for label, runs in groups.items():
         tc1 = [rate(run["rows"], "test_case", "1") for run in runs]
         final = [h[-1].get(SUCCESS_KEY, float("nan")) if h else float("nan") for h in histories[label]]
@@ -128,7 +187,8 @@ def summary_markdown(groups: Mapping[str, Sequence[Mapping]], group_by: str, his
                      + ", ".join("-" if not np.isfinite(v) else f"{v:.0f}" for v in tc1)
                      + f" | {_mean_range([rate(run['rows'], 'test_case') for run in runs], '.1f')}"
                      f" | {_mean_range([rate(run['transfer_rows'], 'part') for run in runs], '.1f')}"
-                     f" | {_mean_range(final, '.2f')} |")
+                     f" | {_mean_range(final, '.2f')} |"
+                     + (f" {_ci(transfer_iqm[label]) if label in transfer_iqm else '-'} |" if iqm_head else ""))
     return lines
 
 
@@ -164,12 +224,19 @@ def plot_transfer_success(parts: Sequence[str], table: Mapping[str, Mapping[str,
 
 
 def write_fusion_report(run_dirs: Sequence[str | Path], out_dir: str | Path, *, group_by: str = "fusion",
-                        scenario: str = "transferability", max_env_steps: int | None = None) -> Path:
+                        scenario: str = "transferability", max_env_steps: int | None = None,
+                        reference: str | None = None) -> Path:
     """report.md + learning_curves.png (+ transfer.png when transfer eval.csv files exist), and table.md: the
-    one-row-per-group summary that the README includes (scripts/readme_tables.py)."""
+    one-row-per-group summary that the README includes (scripts/readme_tables.py). `reference`: the group whose
+    probability of improvement over the others is reported (default: the first group)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     groups = group_runs(run_dirs, group_by, scenario)
+    if not groups:
+        raise ValueError("no runs to report")
+    reference = next(iter(groups)) if reference is None else reference
+    if reference not in groups:
+        raise ValueError(f"reference group {reference!r} is not among the runs' groups {sorted(groups)}")
     histories = {label: [[r for r in run["history"] if max_env_steps is None or r["env_steps"] <= max_env_steps]
                          for run in runs] for label, runs in groups.items()}
     plot_learning_curves(histories, out_dir / "learning_curves.png")
@@ -187,11 +254,15 @@ def write_fusion_report(run_dirs: Sequence[str | Path], out_dir: str | Path, *, 
     if cases:
         lines += ["", "## Test cases on the training part: success rate [%], mean over seeds (min-max)", ""]
         lines += _markdown_rates(group_by, cases, in_domain, [f"TC{c}" for c in cases])
+        lines += _interval_section(groups, "rows", group_by, reference, "test cases")
     parts, table = success_table(groups, "transfer_rows", "part")
+    transfer_intervals = _try_intervals(groups, "transfer_rows", reference)
     if parts:
         plot_transfer_success(parts, table, out_dir / "transfer.png")
         lines += ["", f"## Zero-shot {scenario}: success rate [%], mean over seeds (min-max)", ""]
         lines += _markdown_rates(group_by, parts, table, parts)
+        lines += _interval_section(groups, "transfer_rows", group_by, reference, f"{scenario} parts",
+                                   transfer_intervals)
         lines += ["", "![transfer](transfer.png)"]
     else:
         lines += ["", f"(no `<run>/transfer/{scenario}/eval.csv` found: run scripts/transfer_eval.py first)"]
@@ -199,6 +270,7 @@ def write_fusion_report(run_dirs: Sequence[str | Path], out_dir: str | Path, *, 
     path.write_text("\n".join(lines) + "\n")
     steps = f", curves to {max_env_steps} env steps" if max_env_steps is not None else ""
     summary = [f"**MVDeepMDP by {group_by}**: success rate [%] and rolling training success, mean (min-max) over "
-               f"seeds{steps} (`{path.as_posix()}`)", "", *summary_markdown(groups, group_by, histories, scenario)]
+               f"seeds{steps} (`{path.as_posix()}`)", "", *summary_markdown(groups, group_by, histories, scenario,
+               {} if isinstance(transfer_intervals, ValueError) else {k: v["iqm"] for k, v in transfer_intervals[0].items()})]
     (out_dir / "table.md").write_text("\n".join(summary) + "\n")
     return path

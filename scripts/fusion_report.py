@@ -28,13 +28,15 @@ def main(argv=None) -> None:
     p.add_argument("--group-by", choices=GROUP_KEYS, default="fusion")
     p.add_argument("--scenario", choices=sorted(SCENARIOS), default="transferability")
     p.add_argument("--max-env-steps", type=int, default=None, help="truncate the curves (thesis: 20000)")
+    p.add_argument("--reference", default=None,
+                   help="group whose probability of improvement over the others is reported (default: the first)")
     p.add_argument("--out", default="outputs/fusion_report")
     args = p.parse_args(argv)
     runs = run_dirs(args.runs)
     if not runs:
         p.error(f"no run directories (with history.json) under {args.runs}")
     path = write_fusion_report(runs, args.out, group_by=args.group_by, scenario=args.scenario,
-                               max_env_steps=args.max_env_steps)
+                               max_env_steps=args.max_env_steps, reference=args.reference)
     print(path.read_text())
 
 

@@ -286,8 +286,20 @@ def test_fusion_report_tables_mean_and_range_over_seeds(tmp_path):
     # (100+40)/2 = 70; over parts likewise; rolling success at the last step 0.6 and 1.0; one run: no range
     table = (tmp_path / "report" / "table.md").read_text().splitlines()
     assert table[2].startswith("| fusion | seeds | TC1 [%] | TC1 per seed |")
-    assert table[4:] == ["| poe | 2 | 80 (60-100) | 60, 100 | 55.0 (40.0-70.0) | 55.0 (40.0-70.0) | 0.80 (0.60-1.00) |",
-                         "| moe | 1 | 0 | 0 | 0.0 | 0.0 | 0.00 |"]
+    assert table[2].endswith("| transferability IQM [%] [95 % CI] |")
+    # poe's 2 runs x 2 parts pooled: 0.2, 0.4, 0.6, 1.0; the IQM keeps the middle two: (0.4 + 0.6) / 2 = 50 %
+    assert table[4].startswith("| poe | 2 | 80 (60-100) | 60, 100 | 55.0 (40.0-70.0) | 55.0 (40.0-70.0) | "
+                               "0.80 (0.60-1.00) | 50.0 [")
+    assert table[5] == "| moe | 1 | 0 | 0 | 0.0 | 0.0 | 0.00 | 0.0 [0.0, 0.0] |"  # one seed: zero-width CI
+    # rliable in the report, the reference being the first group (poe): every poe run beats moe's zeros on every
+    # test case and part, so P(poe > moe) = 1 in every bootstrap sample
+    assert report.count("| moe | 1 | 2 | 0.0 [0.0, 0.0] | 0.0 [0.0, 0.0] | 100.0 [100.0, 100.0] |") == 2
+    # test cases pooled: 0.2, 0.4, 0.6, 1.0 again (TC1 0.6 / 1.0, TC2 0.2 / 0.4)
+    assert "| poe | 2 | 2 | 50.0 [" in report and "P(poe > fusion)" in report
+    lo, hi = (float(v) for v in table[4].rsplit("[", 1)[1].rstrip("] |").split(","))
+    assert 0.0 <= lo <= 50.0 <= hi <= 100.0 and hi > lo
+    with pytest.raises(ValueError, match="reference group 'gpoe' is not among"):
+        write_fusion_report(runs, tmp_path / "report2", reference="gpoe")
 
 
 def test_perception_probe_reads_the_frozen_camera_encoders_of_a_run(trained_run):
