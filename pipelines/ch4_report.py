@@ -29,7 +29,7 @@ from peginsert.pipelines.aggregate_report import markdown_table, plot_aggregates
 from peginsert.pipelines.eval_report import save_figure
 from peginsert.pipelines.evaluation import load_rows
 from peginsert.pipelines.perception_probe import xy_rmse
-from peginsert.pipelines.rliable_stats import aggregate, improvement, score_matrices
+from peginsert.pipelines.rliable_stats import aggregate_with_improvement, score_matrices
 from peginsert.pipelines.transfer import SCENARIOS, THESIS_TABLES
 
 __all__ = ["BUDGET_RUNS", "EXPERIMENTS", "FUSION_VARIANTS", "TIERS", "TRAINED_ELSEWHERE", "load_adaptation", "load_histories",
@@ -174,10 +174,9 @@ def _bars(scenario: str, rows: Mapping[str, Sequence[Mapping[str, Any]]], path: 
 
 def _aggregate(rows: list[tuple[str, dict]], reps: int, seed: int) -> tuple[dict, dict]:
     scores, conditions = score_matrices(rows)
+    methods, improvements = aggregate_with_improvement(scores, REFERENCE, reps=reps, seed=seed)
     summary = {"reference": REFERENCE, "reps": int(reps), "seed": int(seed), "conditions": [list(c) for c in conditions],
-               "methods": aggregate(scores, reps=reps, seed=seed),
-               "improvement": improvement(scores, REFERENCE, reps=reps, seed=seed) if REFERENCE in scores and
-               len(scores) > 1 else {}}
+               "methods": methods, "improvement": improvements}
     return scores, summary
 
 

@@ -32,7 +32,7 @@ from peginsert.pipelines.report import (
     load_run,
     plot_learning_curves,
 )
-from peginsert.pipelines.rliable_stats import aggregate, improvement, score_matrices
+from peginsert.pipelines.rliable_stats import aggregate_with_improvement, score_matrices
 
 __all__ = ["GROUP_KEYS", "group_intervals", "group_runs", "interval_markdown", "plot_transfer_success", "run_config",
            "run_label", "success_table", "summary_markdown", "write_fusion_report"]
@@ -114,9 +114,7 @@ def group_intervals(groups: Mapping[str, Sequence[Mapping]], rows_key: str, refe
              for i, run in enumerate(runs) for row in run[rows_key]]
     if not pairs:
         return {}, {}
-    scores, _ = score_matrices(pairs)
-    agg = aggregate(scores, reps=reps, seed=seed)
-    return agg, improvement(scores, reference, reps=reps, seed=seed) if reference in scores else {}
+    return aggregate_with_improvement(score_matrices(pairs)[0], reference, reps=reps, seed=seed)
 
 
 def _ci(triple: Sequence[float]) -> str:
@@ -134,13 +132,17 @@ def interval_markdown(group_by: str, agg: Mapping, imp: Mapping, reference: str)
     return lines
 
 
-def _interval_section(groups, rows_key: str, group_by: str, reference: str, what: str,
-                      intervals: tuple[dict, dict] | ValueError | None = None) -> list[str]:
-    """The report's interval table (`intervals`: :func:`group_intervals`' result, or the error it raised, when
-    already computed)."""
-    if intervals is None:
-        intervals = _try_intervals(groups, rows_key, reference)
-    if isinstance(intervals, ValueError):  # runs evaluated on different conditions: no pooled statistic
+def _try_intervals(groups, rows_key: str, reference: str) -> tuple[dict, dict] | str:
+    """:func:`group_intervals`, or why there are none (runs evaluated on different conditions pool nothing)."""
+    try:
+        return group_intervals(groups, rows_key, reference)
+    except ValueError as e:
+        return str(e)
+
+
+def _interval_section(intervals: tuple[dict, dict] | str, group_by: str, reference: str, what: str) -> list[str]:
+    """The report's interval table from :func:`_try_intervals`' result."""
+    if isinstance(intervals, str):
         return ["", f"(no intervals over {what}: {intervals})"]
     agg, imp = intervals
     if not agg:
@@ -148,13 +150,6 @@ def _interval_section(groups, rows_key: str, group_by: str, reference: str, what
     return ["", f"rliable over seeds x {what}: IQM and mean with 95 % stratified-bootstrap CIs, probability of "
                 f"improvement of {reference} (a group with one seed has a zero-width CI: its spread is unknown)",
             "", *interval_markdown(group_by, agg, imp, reference)]
-
-
-def _try_intervals(groups, rows_key: str, reference: str) -> tuple[dict, dict] | ValueError:
-    try:
-        return group_intervals(groups, rows_key, reference)
-    except ValueError as e:
-        return e
 
 
 def _mean_range(values: Sequence[float], fmt: str = ".0f") -> str:
@@ -254,23 +249,23 @@ def write_fusion_report(run_dirs: Sequence[str | Path], out_dir: str | Path, *, 
     if cases:
         lines += ["", "## Test cases on the training part: success rate [%], mean over seeds (min-max)", ""]
         lines += _markdown_rates(group_by, cases, in_domain, [f"TC{c}" for c in cases])
-        lines += _interval_section(groups, "rows", group_by, reference, "test cases")
+        lines += _interval_section(_try_intervals(groups, "rows", reference), group_by, reference, "test cases")
     parts, table = success_table(groups, "transfer_rows", "part")
     transfer_intervals = _try_intervals(groups, "transfer_rows", reference)
     if parts:
         plot_transfer_success(parts, table, out_dir / "transfer.png")
         lines += ["", f"## Zero-shot {scenario}: success rate [%], mean over seeds (min-max)", ""]
         lines += _markdown_rates(group_by, parts, table, parts)
-        lines += _interval_section(groups, "transfer_rows", group_by, reference, f"{scenario} parts",
-                                   transfer_intervals)
+        lines += _interval_section(transfer_intervals, group_by, reference, f"{scenario} parts")
         lines += ["", "![transfer](transfer.png)"]
     else:
         lines += ["", f"(no `<run>/transfer/{scenario}/eval.csv` found: run scripts/transfer_eval.py first)"]
     path = out_dir / "report.md"
     path.write_text("\n".join(lines) + "\n")
     steps = f", curves to {max_env_steps} env steps" if max_env_steps is not None else ""
+    transfer_iqm = {} if isinstance(transfer_intervals, str) else {k: v["iqm"] for k, v in transfer_intervals[0].items()}
     summary = [f"**MVDeepMDP by {group_by}**: success rate [%] and rolling training success, mean (min-max) over "
-               f"seeds{steps} (`{path.as_posix()}`)", "", *summary_markdown(groups, group_by, histories, scenario,
-               {} if isinstance(transfer_intervals, ValueError) else {k: v["iqm"] for k, v in transfer_intervals[0].items()})]
+               f"seeds{steps} (`{path.as_posix()}`)", "",
+               *summary_markdown(groups, group_by, histories, scenario, transfer_iqm)]
     (out_dir / "table.md").write_text("\n".join(summary) + "\n")
     return path

@@ -30,7 +30,7 @@ import numpy as np
 from rliable import library as rly
 from rliable import metrics
 
-__all__ = ["AGGREGATES", "aggregate", "improvement", "performance_profiles", "probability_of_improvement",
+__all__ = ["AGGREGATES", "aggregate", "aggregate_with_improvement", "improvement", "performance_profiles", "probability_of_improvement",
            "score_matrices", "add_bootstrap_arguments", "check_bootstrap_arguments"]
 
 #: name -> aggregate function of an ``[runs, conditions]`` matrix
@@ -127,6 +127,13 @@ def improvement(scores: Mapping[str, np.ndarray], reference: str, *, reps: int =
         pairs, lambda s: rly.get_interval_estimates(s, probability_of_improvement, reps=int(reps)), seed)
     return {m: [float(np.squeeze(points[m])), float(np.squeeze(cis[m][0])), float(np.squeeze(cis[m][1]))]
             for m in pairs}
+
+
+def aggregate_with_improvement(scores: Mapping[str, np.ndarray], reference: str, *, reps: int = 2000, seed: int = 0
+                               ) -> tuple[dict[str, dict[str, Any]], dict[str, list[float]]]:
+    """``(aggregate(scores), improvement(scores, reference))``; the second is ``{}`` when `reference` is absent."""
+    agg = aggregate(scores, reps=reps, seed=seed)
+    return agg, improvement(scores, reference, reps=reps, seed=seed) if reference in scores else {}
 
 
 def performance_profiles(scores: Mapping[str, np.ndarray], taus: np.ndarray, *, reps: int = 2000, seed: int = 0
