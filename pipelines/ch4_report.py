@@ -11,7 +11,10 @@ Ranking (§4.3, Tables 4.1 / 4.2): MVDeepMDP >= {SVEA, DBC} > {DeepMDP, PAD} > {
 adjacent tiers is judged on the IQM over seeds x conditions of the transfer scenarios (robustness and
 transferability pooled): *confirmed* when the first method's 95 % CI lies above the second's, *reversed* when
 below, otherwise *unresolved* (*consistent* for a ">=" claim); *not tested* while either method has fewer than
-MIN_SEEDS seeds (one seed's interval is a point: it would "confirm" any difference).
+MIN_SEEDS seeds (one seed's interval is a point: it would "confirm" any difference). Each claim is judged a second
+time at seed level (:func:`rliable_stats.seed_level`: one score per seed, its mean over the conditions; with 3
+seeds its interval is the range of the seed means): the stratified intervals resample seeds per condition and
+are too narrow when a seed's conditions move together, so a claim counts as settled only where both agree.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from peginsert.pipelines.aggregate_report import markdown_table, plot_aggregates
 from peginsert.pipelines.eval_report import save_figure
 from peginsert.pipelines.evaluation import load_rows
 from peginsert.pipelines.perception_probe import xy_rmse
-from peginsert.pipelines.rliable_stats import aggregate_with_improvement, score_matrices
+from peginsert.pipelines.rliable_stats import aggregate_with_improvement, score_matrices, seed_level
 from peginsert.pipelines.transfer import SCENARIOS, THESIS_TABLES
 
 __all__ = ["BUDGET_RUNS", "EXPERIMENTS", "FUSION_VARIANTS", "TIERS", "TRAINED_ELSEWHERE", "load_adaptation", "load_histories",
@@ -121,17 +124,18 @@ def scenario_table(scenario: str, rows: Mapping[str, Sequence[Mapping[str, Any]]
     return "\n".join(lines)
 
 
-def ranking_verdicts(methods: Mapping[str, Mapping[str, Sequence[float]]]) -> list[dict[str, Any]]:
-    """Every thesis claim between adjacent tiers whose two methods have an IQM interval in `methods`
-    ({method: {"iqm": [point, lo, hi], "runs": seeds}}), with its verdict (module docstring); a claim whose
-    methods have fewer than MIN_SEEDS runs each is "not tested" (its intervals hold no seed variability)."""
+def ranking_verdicts(methods: Mapping[str, Mapping[str, Sequence[float]]], key: str = "iqm") -> list[dict[str, Any]]:
+    """Every thesis claim between adjacent tiers whose two methods have a `key` interval in `methods`
+    ({method: {key: [point, lo, hi], "runs": seeds}}), with its verdict (module docstring); a claim whose
+    methods have fewer than MIN_SEEDS runs each is "not tested" (its intervals hold no seed variability).
+    The intervals are returned as ``iqm_a`` / ``iqm_b`` whatever `key` is."""
     out = []
     for upper, lower, relation in zip(TIERS[:-1], TIERS[1:], TIER_RELATIONS, strict=True):
         for a in upper:
             for b in lower:
                 if a not in methods or b not in methods:
                     continue
-                (pa, la, ha), (pb, lb, hb) = methods[a]["iqm"], methods[b]["iqm"]
+                (pa, la, ha), (pb, lb, hb) = methods[a][key], methods[b][key]
                 seeds = min(methods[a].get("runs", MIN_SEEDS), methods[b].get("runs", MIN_SEEDS))
                 if seeds < MIN_SEEDS:  # intervals without seed variability: no verdict
                     verdict = f"not tested ({seeds} of {MIN_SEEDS} seeds)"
@@ -178,6 +182,16 @@ def _aggregate(rows: list[tuple[str, dict]], reps: int, seed: int) -> tuple[dict
     summary = {"reference": REFERENCE, "reps": int(reps), "seed": int(seed), "conditions": [list(c) for c in conditions],
                "methods": methods, "improvement": improvements}
     return scores, summary
+
+
+SEED_LEVEL_INTRO = ("Each claim judged twice: on the IQM over seeds x conditions above, and at seed level (one score "
+                    "per seed, its mean over the 8 conditions, bootstrapped over seeds; with 3 seeds the interval is "
+                    "the range of the seed means). The first resamples seeds within each condition and is too narrow "
+                    "when a seed is good or bad on every condition at once; a verdict holds where both columns agree.")
+
+
+def _percent_ci(triple: Sequence[float]) -> str:
+    return f"{100 * triple[0]:.0f} [{100 * triple[1]:.0f}, {100 * triple[2]:.0f}]"
 
 
 TEST_CASE_INTRO = "Success rate [%], mean [min-max] over seeds; last column: the >= 80 % on TC1 check of issue 10."
@@ -523,15 +537,24 @@ def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2
     ranking = []
     if pooled:
         scores, agg = _aggregate(pooled, reps, seed)
+        per_seed, _ = seed_level(scores, REFERENCE, reps=reps, seed=seed)
         verdicts = ranking_verdicts(agg["methods"])
+        seed_verdicts = {v["claim"]: v for v in ranking_verdicts(per_seed, key="mean")}
+        for v in verdicts:
+            at_seed = seed_verdicts[v["claim"]]
+            v["seed_level"] = {"mean_a": at_seed["iqm_a"], "mean_b": at_seed["iqm_b"], "verdict": at_seed["verdict"]}
         summary["transfer"], summary["ranking"] = agg, verdicts
-        ranking += [markdown_table(agg), "", "| Thesis claim | IQM first [%] (95 % CI) | IQM second [%] (95 % CI) | verdict |",
-                    "|---|---|---|---|"]
-        ranking += [f"| {v['claim']} | " + " | ".join(f"{100 * x[0]:.0f} [{100 * x[1]:.0f}, {100 * x[2]:.0f}]"
-                                                       for x in (v["iqm_a"], v["iqm_b"])) + f" | {v['verdict']} |"
-                    for v in verdicts]
+        summary["transfer_seed_level"] = per_seed
+        ranking += [markdown_table(agg), "", SEED_LEVEL_INTRO, "",
+                    "| Thesis claim | IQM first [%] (95 % CI) | IQM second [%] (95 % CI) | verdict "
+                    "| seed-level mean first [%] (95 % CI) | seed-level mean second [%] (95 % CI) | seed-level verdict |",
+                    "|---|---|---|---|---|---|---|"]
+        ranking += [f"| {v['claim']} | " + " | ".join(_percent_ci(x) for x in (v["iqm_a"], v["iqm_b"]))
+                    + f" | {v['verdict']} | "
+                    + " | ".join(_percent_ci(x) for x in (v["seed_level"]["mean_a"], v["seed_level"]["mean_b"]))
+                    + f" | {v['seed_level']['verdict']} |" for v in verdicts]
         if not verdicts:
-            ranking.append("| (no claim has both of its methods yet) | | | |")
+            ranking.append("| (no claim has both of its methods yet) | | | | | | |")
         ranking.append("")
     else:
         ranking += ["No run has both transfer scenarios yet.", ""]

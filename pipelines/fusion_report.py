@@ -10,7 +10,8 @@ and per part of a transfer scenario. Bottom: zero-shot success per part of the t
 second test scenario, transferability), mean over seeds with min-max error bars. Below each table, rliable's IQM
 and mean with 95 % stratified-bootstrap CIs over seeds x conditions (test cases, or parts) and the probability
 that the reference group (default the first: the full model, gPoE / none / independent) improves on each other
-group (:mod:`peginsert.pipelines.rliable_stats`). Committed results folders
+group (:mod:`peginsert.pipelines.rliable_stats`); beside them the same mean and probability at seed level (one
+score per seed, whole seeds resampled: the honest width for a few seeds whose conditions move together). Committed results folders
 (``results/<experiment>/seed*/``: ``config.yaml``, ``history.csv``) read like run directories.
 
     python scripts/fusion_report.py multirun/train/2026-12-14_06-00-00 --group-by fusion --out outputs/fig4_5
@@ -32,7 +33,7 @@ from peginsert.pipelines.report import (
     load_run,
     plot_learning_curves,
 )
-from peginsert.pipelines.rliable_stats import aggregate_with_improvement, score_matrices
+from peginsert.pipelines.rliable_stats import aggregate_with_improvement, score_matrices, seed_level
 
 __all__ = ["GROUP_KEYS", "group_intervals", "group_runs", "interval_markdown", "plot_transfer_success", "run_config",
            "run_label", "success_table", "summary_markdown", "write_fusion_report"]
@@ -106,15 +107,17 @@ def _markdown_rates(group_by: str, columns: Sequence[str], table: Mapping[str, M
 
 
 def group_intervals(groups: Mapping[str, Sequence[Mapping]], rows_key: str, reference: str, *, reps: int = 2000,
-                    seed: int = 0) -> tuple[dict, dict]:
+                    seed: int = 0, per_seed: bool = False) -> tuple[dict, dict]:
     """``(aggregate, improvement)`` of :mod:`rliable_stats` over each group's runs x conditions of ``rows_key``
-    (a group is a method, a run one replicate); runs without such rows are left out. Raises ValueError when the
-    runs left do not share one condition set."""
+    (a group is a method, a run one replicate), or with `per_seed` of its :func:`rliable_stats.seed_level` (one
+    score per run); runs without such rows are left out. Raises ValueError when the runs left do not share one
+    condition set."""
     pairs = [(f"{i:03d}", {**row, "method": label}) for label, runs in groups.items()
              for i, run in enumerate(runs) for row in run[rows_key]]
     if not pairs:
         return {}, {}
-    return aggregate_with_improvement(score_matrices(pairs)[0], reference, reps=reps, seed=seed)
+    estimate = seed_level if per_seed else aggregate_with_improvement
+    return estimate(score_matrices(pairs)[0], reference, reps=reps, seed=seed)
 
 
 def _ci(triple: Sequence[float]) -> str:
@@ -122,34 +125,44 @@ def _ci(triple: Sequence[float]) -> str:
     return f"{point:.1f} [{lo:.1f}, {hi:.1f}]"
 
 
-def interval_markdown(group_by: str, agg: Mapping, imp: Mapping, reference: str) -> list[str]:
-    """Rows ``| label | runs | conditions | IQM [CI] | mean [CI] | P(reference > label) [CI] |`` in percent."""
+def interval_markdown(group_by: str, agg: Mapping, imp: Mapping, reference: str,
+                      seed_agg: Mapping, seed_imp: Mapping) -> list[str]:
+    """Rows ``| label | runs | conditions | IQM [CI] | mean [CI] | P(reference > label) [CI] | seed-level mean [CI]
+    | seed-level P [CI] |`` in percent (`seed_agg`, `seed_imp`: :func:`group_intervals` with ``per_seed``)."""
     lines = [f"| {group_by} | runs | conditions | IQM [%] [95 % CI] | mean [%] [95 % CI] | "
-             f"P({reference} > {group_by}) [%] [95 % CI] |", "|---|---|---|---|---|---|"]
+             f"P({reference} > {group_by}) [%] [95 % CI] | seed-level mean [%] [95 % CI] | "
+             f"seed-level P({reference} > {group_by}) [%] [95 % CI] |", "|---" * 8 + "|"]
     for label, entry in agg.items():
         lines.append(f"| {label} | {entry['runs']} | {entry['conditions']} | {_ci(entry['iqm'])} | "
-                     f"{_ci(entry['mean'])} | {_ci(imp[label]) if label in imp else '-'} |")
+                     f"{_ci(entry['mean'])} | {_ci(imp[label]) if label in imp else '-'} | "
+                     f"{_ci(seed_agg[label]['mean'])} | {_ci(seed_imp[label]) if label in seed_imp else '-'} |")
     return lines
 
 
-def _try_intervals(groups, rows_key: str, reference: str) -> tuple[dict, dict] | str:
-    """:func:`group_intervals`, or why there are none (runs evaluated on different conditions pool nothing)."""
+def _try_intervals(groups, rows_key: str, reference: str) -> tuple[dict, dict, dict, dict] | str:
+    """:func:`group_intervals` over seeds x conditions, then per seed, or why there are none (runs evaluated on
+    different conditions pool nothing)."""
     try:
-        return group_intervals(groups, rows_key, reference)
+        return (*group_intervals(groups, rows_key, reference),
+                *group_intervals(groups, rows_key, reference, per_seed=True))
     except ValueError as e:
         return str(e)
 
 
-def _interval_section(intervals: tuple[dict, dict] | str, group_by: str, reference: str, what: str) -> list[str]:
+def _interval_section(intervals: tuple[dict, dict, dict, dict] | str, group_by: str, reference: str, what: str
+                      ) -> list[str]:
     """The report's interval table from :func:`_try_intervals`' result."""
     if isinstance(intervals, str):
         return ["", f"(no intervals over {what}: {intervals})"]
-    agg, imp = intervals
+    agg, imp, seed_agg, seed_imp = intervals
     if not agg:
         return []
     return ["", f"rliable over seeds x {what}: IQM and mean with 95 % stratified-bootstrap CIs, probability of "
-                f"improvement of {reference} (a group with one seed has a zero-width CI: its spread is unknown)",
-            "", *interval_markdown(group_by, agg, imp, reference)]
+                f"improvement of {reference} (a group with one seed has a zero-width CI: its spread is unknown). "
+                f"Seed level: one score per seed (its mean over the {what}), whole seeds resampled; with 3 seeds "
+                "the interval is the range of the seed means. The stratified one resamples seeds per condition and "
+                "is too narrow when a seed's conditions move together.",
+            "", *interval_markdown(group_by, agg, imp, reference, seed_agg, seed_imp)]
 
 
 def _mean_range(values: Sequence[float], fmt: str = ".0f") -> str:

@@ -14,6 +14,13 @@ sets would rank nothing).
 * Probability of improvement ``P(X > Y) = 1/K sum_k P(X_k > Y_k)`` with ``P(X_k > Y_k)`` the Mann-Whitney U
   statistic over runs of condition ``k`` (ties count 1/2; ``metrics.probability_of_improvement``), with its CI.
 * Performance profile: fraction of run x condition scores ``> tau`` for ``tau`` in [0, 1], with bootstrap CIs.
+* Seed level (:func:`per_run_means`, :func:`seed_level`): each run collapsed to one score, its mean over the
+  conditions, and the same estimates on those ``[runs, 1]`` matrices, so the bootstrap resamples whole runs. The
+  stratified bootstrap above resamples runs independently per condition; when a run's conditions move together (a
+  good seed is good on every test case) its interval is narrower than the number of seeds justifies. With 3 runs
+  the seed-level percentile interval of the mean is [lowest, highest run mean] (each has 1/27 > 2.5 % chance of
+  being drawn three times), so two methods' seed-level intervals are disjoint only when every run of one is above
+  every run of the other.
 * Every method (and every pair) is bootstrapped under its own fresh ``seed``, so its interval depends on its own
   scores only: adding a seed to one method leaves the others' intervals as they were.
 
@@ -31,7 +38,7 @@ from rliable import library as rly
 from rliable import metrics
 
 __all__ = ["AGGREGATES", "aggregate", "aggregate_with_improvement", "improvement", "performance_profiles", "probability_of_improvement",
-           "score_matrices", "add_bootstrap_arguments", "check_bootstrap_arguments"]
+           "per_run_means", "score_matrices", "seed_level", "add_bootstrap_arguments", "check_bootstrap_arguments"]
 
 #: name -> aggregate function of an ``[runs, conditions]`` matrix
 AGGREGATES = {"iqm": metrics.aggregate_iqm, "mean": metrics.aggregate_mean}
@@ -134,6 +141,19 @@ def aggregate_with_improvement(scores: Mapping[str, np.ndarray], reference: str,
     """``(aggregate(scores), improvement(scores, reference))``; the second is ``{}`` when `reference` is absent."""
     agg = aggregate(scores, reps=reps, seed=seed)
     return agg, improvement(scores, reference, reps=reps, seed=seed) if reference in scores else {}
+
+
+def per_run_means(scores: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``{method: [runs, 1]}``: each run's mean score over its conditions."""
+    return {m: np.asarray(x, dtype=float).mean(axis=1, keepdims=True) for m, x in scores.items()}
+
+
+def seed_level(scores: Mapping[str, np.ndarray], reference: str, *, reps: int = 2000, seed: int = 0
+               ) -> tuple[dict[str, dict[str, Any]], dict[str, list[float]]]:
+    """:func:`aggregate_with_improvement` of :func:`per_run_means`: the mean over runs of each run's mean, and
+    ``P(reference > other)`` over run pairs, with CIs that resample whole runs (module docstring). Only the
+    ``"mean"`` entry is meant to be read: an IQM of a handful of run means trims nothing below 4 runs."""
+    return aggregate_with_improvement(per_run_means(scores), reference, reps=reps, seed=seed)
 
 
 def performance_profiles(scores: Mapping[str, np.ndarray], taus: np.ndarray, *, reps: int = 2000, seed: int = 0

@@ -291,3 +291,23 @@ def test_block_trained_rows_follow_the_methods_in_table_4_3_and_stay_out_of_its_
     assert labels.index("| SAC, trained on block1") > labels.index("| MVDeepMDP")
     assert "SAC, trained on block1" not in summary["scenarios"]["cross_domain"]["methods"]
     assert "`results/sac_cpu_realistic_ch4_block1`" in section
+
+
+def test_a_claim_settled_per_condition_can_stay_unresolved_per_seed(tmp_path):
+    """Seeds that are good or bad on every object at once: the stratified bootstrap (seeds resampled per object)
+    separates DBC from DeepMDP, the seed-level one (whole seeds resampled: the range of the seed means) does not."""
+    for seed, rate in enumerate((0.5, 0.6, 0.9)):
+        _write_run(tmp_path, EXPERIMENTS["DBC"], "dbc_cpu", seed, rate)
+    for seed, rate in enumerate((0.4, 0.55, 0.45)):
+        _write_run(tmp_path, EXPERIMENTS["DeepMDP"], "deepmdp_cpu", seed, rate)
+    summary = write_report(tmp_path, tmp_path / "out", reps=500)
+    (claim,) = summary["ranking"]
+    assert claim["claim"] == "DBC > DeepMDP" and claim["verdict"] == "confirmed"
+    seed_means = {m: [np.mean([min(1.0, r + 0.05 * i) for i in (0, 1, 0, 1, 2, 3, 4, 5)]) for r in rates]
+                  for m, rates in (("DBC", (0.5, 0.6, 0.9)), ("DeepMDP", (0.4, 0.55, 0.45)))}
+    for m, key in (("DBC", "mean_a"), ("DeepMDP", "mean_b")):
+        point, lo, hi = claim["seed_level"][key]
+        assert point == pytest.approx(np.mean(seed_means[m]))
+        assert (lo, hi) == pytest.approx((min(seed_means[m]), max(seed_means[m])))
+    assert claim["seed_level"]["verdict"] == "unresolved"
+    assert "| DBC > DeepMDP | " in (tmp_path / "out" / "report.md").read_text().split("## The thesis' ranking")[1]

@@ -293,7 +293,11 @@ def test_fusion_report_tables_mean_and_range_over_seeds(tmp_path):
     assert table[5] == "| moe | 1 | 0 | 0 | 0.0 | 0.0 | 0.00 | 0.0 [0.0, 0.0] |"  # one seed: zero-width CI
     # rliable in the report, the reference being the first group (poe): every poe run beats moe's zeros on every
     # test case and part, so P(poe > moe) = 1 in every bootstrap sample
-    assert report.count("| moe | 1 | 2 | 0.0 [0.0, 0.0] | 0.0 [0.0, 0.0] | 100.0 [100.0, 100.0] |") == 2
+    assert report.count("| moe | 1 | 2 | 0.0 [0.0, 0.0] | 0.0 [0.0, 0.0] | 100.0 [100.0, 100.0] | 0.0 [0.0, 0.0] | "
+                        "100.0 [100.0, 100.0] |") == 2
+    # seed level: one score per run, (60 + 20) / 2 = 40 and (100 + 40) / 2 = 70 (test cases; parts alike); two
+    # runs resampled whole give means 40, 55, 55, 70, so the 95 % interval is their range
+    assert report.count("| 55.0 [40.0, 70.0] | - |") == 2
     # test cases pooled: 0.2, 0.4, 0.6, 1.0 again (TC1 0.6 / 1.0, TC2 0.2 / 0.4)
     assert "| poe | 2 | 2 | 50.0 [" in report and "P(poe > fusion)" in report
     lo, hi = (float(v) for v in table[4].rsplit("[", 1)[1].rstrip("] |").split(","))

@@ -11,7 +11,14 @@ import pytest
 from scipy import stats
 
 from peginsert.pipelines.evaluation import write_csv
-from peginsert.pipelines.rliable_stats import aggregate, improvement, performance_profiles, score_matrices
+from peginsert.pipelines.rliable_stats import (
+    aggregate,
+    improvement,
+    per_run_means,
+    performance_profiles,
+    score_matrices,
+    seed_level,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -122,3 +129,19 @@ def test_vectorised_probability_of_improvement_equals_rliables():
         y = rng.integers(0, 5, shape_y) / 4
         assert probability_of_improvement(x, y) == pytest.approx(metrics.probability_of_improvement(x, y), abs=1e-12)
     assert probability_of_improvement(X, X) == pytest.approx(0.5)
+
+
+def test_seed_level_resamples_whole_runs():
+    means_x, means_y = X.mean(axis=1), Y.mean(axis=1)
+    np.testing.assert_allclose(per_run_means({"x": X})["x"], means_x[:, None])
+    agg, imp = seed_level({"x": X, "y": Y}, "x", reps=2000, seed=0)
+    assert agg["x"]["runs"] == 3 and agg["x"]["conditions"] == 1
+    # 3 runs: each run mean is drawn three times with probability 1/27 > 2.5 %, so the interval is their range
+    assert agg["x"]["mean"] == pytest.approx([means_x.mean(), means_x.min(), means_x.max()])
+    expected = np.mean([(a > b) + 0.5 * (a == b) for a in means_x for b in means_y])
+    assert imp["y"][0] == pytest.approx(expected) and imp["y"][1] <= expected <= imp["y"][2]
+    # narrower per condition than per seed when the runs' conditions move together
+    together = np.array([[0.2, 0.3, 0.25], [0.5, 0.6, 0.55], [0.8, 0.9, 0.85]])
+    _, lo_c, hi_c = aggregate({"t": together}, reps=2000, seed=0)["t"]["mean"]
+    _, lo_s, hi_s = seed_level({"t": together}, "t", reps=2000, seed=0)[0]["t"]["mean"]
+    assert hi_c - lo_c < hi_s - lo_s
