@@ -12,7 +12,7 @@ adjacent tiers is judged on the IQM over seeds x conditions of the transfer scen
 transferability pooled): *confirmed* when the first method's 95 % CI lies above the second's, *reversed* when
 below, otherwise *unresolved* (*consistent* for a ">=" claim); *not tested* while either method has fewer than
 MIN_SEEDS seeds (one seed's interval is a point: it would "confirm" any difference). Each claim is judged a second
-time at seed level (:func:`rliable_stats.seed_level`: one score per seed, its mean over the conditions; with 3
+time at seed level (:func:`rliable_stats.per_run_means`: one score per seed, its mean over the conditions; with 3
 seeds its interval is the range of the seed means): the stratified intervals resample seeds per condition and
 are too narrow when a seed's conditions move together, so a claim counts as settled only where both agree.
 """
@@ -32,7 +32,12 @@ from peginsert.pipelines.aggregate_report import markdown_table, plot_aggregates
 from peginsert.pipelines.eval_report import save_figure
 from peginsert.pipelines.evaluation import load_rows
 from peginsert.pipelines.perception_probe import xy_rmse
-from peginsert.pipelines.rliable_stats import aggregate_with_improvement, score_matrices, seed_level
+from peginsert.pipelines.rliable_stats import (
+    aggregate,
+    aggregate_with_improvement,
+    per_run_means,
+    score_matrices,
+)
 from peginsert.pipelines.transfer import SCENARIOS, THESIS_TABLES
 
 __all__ = ["BUDGET_RUNS", "EXPERIMENTS", "FUSION_VARIANTS", "TIERS", "TRAINED_ELSEWHERE", "load_adaptation", "load_histories",
@@ -128,7 +133,7 @@ def ranking_verdicts(methods: Mapping[str, Mapping[str, Sequence[float]]], key: 
     """Every thesis claim between adjacent tiers whose two methods have a `key` interval in `methods`
     ({method: {key: [point, lo, hi], "runs": seeds}}), with its verdict (module docstring); a claim whose
     methods have fewer than MIN_SEEDS runs each is "not tested" (its intervals hold no seed variability).
-    The intervals are returned as ``iqm_a`` / ``iqm_b`` whatever `key` is."""
+    The two intervals are returned as ``<key>_a`` / ``<key>_b``."""
     out = []
     for upper, lower, relation in zip(TIERS[:-1], TIERS[1:], TIER_RELATIONS, strict=True):
         for a in upper:
@@ -146,7 +151,7 @@ def ranking_verdicts(methods: Mapping[str, Mapping[str, Sequence[float]]], key: 
                 else:
                     verdict = "consistent" if relation == ">=" else "unresolved"
                 out.append({"claim": f"{a} {relation} {b}", "a": a, "b": b, "relation": relation,
-                            "iqm_a": [pa, la, ha], "iqm_b": [pb, lb, hb], "verdict": verdict})
+                            f"{key}_a": [pa, la, ha], f"{key}_b": [pb, lb, hb], "verdict": verdict})
     return out
 
 
@@ -537,12 +542,12 @@ def write_report(results_root: str | Path, out_dir: str | Path, *, reps: int = 2
     ranking = []
     if pooled:
         scores, agg = _aggregate(pooled, reps, seed)
-        per_seed, _ = seed_level(scores, REFERENCE, reps=reps, seed=seed)
+        per_seed = aggregate(per_run_means(scores), reps=reps, seed=seed)  # the verdicts need no P(X > Y)
         verdicts = ranking_verdicts(agg["methods"])
         seed_verdicts = {v["claim"]: v for v in ranking_verdicts(per_seed, key="mean")}
         for v in verdicts:
             at_seed = seed_verdicts[v["claim"]]
-            v["seed_level"] = {"mean_a": at_seed["iqm_a"], "mean_b": at_seed["iqm_b"], "verdict": at_seed["verdict"]}
+            v["seed_level"] = {k: at_seed[k] for k in ("mean_a", "mean_b", "verdict")}
         summary["transfer"], summary["ranking"] = agg, verdicts
         summary["transfer_seed_level"] = per_seed
         ranking += [markdown_table(agg), "", SEED_LEVEL_INTRO, "",
