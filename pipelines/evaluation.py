@@ -26,6 +26,7 @@ policy, `InstantiatePolicyFactory(cfg)` for a hydra config.
 from __future__ import annotations
 
 import csv
+import logging
 import math
 import numbers
 import pickle
@@ -42,6 +43,7 @@ COLUMNS = ("method", "part", "board", "test_case", "l_xy_mm", "l_psi_deg", "tria
 CONTROL_PERIOD_S = 0.1  # the agent acts at 10 Hz
 _INT_COLUMNS = ("test_case", "trials", "successes", "seed")
 _FLOAT_COLUMNS = ("l_xy_mm", "l_psi_deg", "success_rate", "mean_time_s", "std_time_s")
+_log = logging.getLogger(__name__)
 
 __all__ = ["COLUMNS", "CONTROL_PERIOD_S", "ConstantPolicyFactory", "InstantiatePolicyFactory",
            "baseline_kwargs_from_env", "display_name", "evaluate", "load_rows", "markdown_table", "plot_test_cases",
@@ -178,7 +180,8 @@ def evaluate(policy_factory: Callable[[Any], Any], parts: Sequence[str], boards:
         test_cases: Table 3.2 ids (1..7). trials: episodes per case. seed: base seed (see module doc).
         env_kwargs: further `make_env` keyword arguments (pixels, grasp noise, overrides); `part`,
             `board`, `test_case` and `seed` are set here.
-        method_name: the `method` column. progress: show a tqdm bar with the running success rate.
+        method_name: the `method` column. progress: show a tqdm bar with the running success rate;
+            without it, one INFO log line per finished case (a batch job's log shows how far it is).
         workers: processes running trials: this one and `workers - 1` spawned ones. Same rows for any
             value, provided the policy's randomness comes from `policy.reset(seed=...)` (deterministic
             policies, the baselines). The spawned workers use this process' torch thread count (results
@@ -233,9 +236,18 @@ def evaluate(policy_factory: Callable[[Any], Any], parts: Sequence[str], boards:
             env.close()
             rows.append(_row(method_name, part_name, board_name, tc, settings.mdp.l_xy_mm, settings.mdp.l_psi_deg,
                              trials, times, seed))
+            if not progress:
+                _log_case(method_name, rows[-1], len(rows), len(cases))
     finally:
         bar.close()
     return rows
+
+
+def _log_case(method_name: str, row: Mapping[str, Any], cases_done: int, cases_total: int) -> None:
+    time = "" if math.isnan(row["mean_time_s"]) else f", mean time {row['mean_time_s']:.1f} s"
+    _log.info("%s: %s/%s TC%d %d/%d successes (%.0f %%)%s [case %d of %d]", method_name, row["part"], row["board"],
+              row["test_case"], row["successes"], row["trials"], 100.0 * row["success_rate"], time, cases_done,
+              cases_total)
 
 
 # --- parallel workers ---------------------------------------------------------------------------------
@@ -330,6 +342,11 @@ def _evaluate_parallel(policy_factory, factory_bytes: bytes, cases, trials: int,
         bar.update(1)
         bar.set_postfix_str(f"{info[0]}/{info[1]} TC{cases[c][2]} success {successes}/{done} "
                             f"({100.0 * successes / done:.0f}%)")
+        if not progress and done == trials:
+            cases_done = sum(len(o) == trials for o in outcomes)
+            times = [steps * CONTROL_PERIOD_S for ok, steps in outcomes[c].values() if ok]
+            _log_case(method_name, _row(method_name, info[0], info[1], cases[c][2], info[2], info[3], trials,
+                                        times, seed), cases_done, len(cases))
 
     local = _TrialRunner(policy_factory, seed, env_kwargs, video)
     try:

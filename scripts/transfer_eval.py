@@ -15,6 +15,7 @@ rows); default <out> = RUN_DIR/transfer.
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control is imported by the env
@@ -43,6 +44,8 @@ def main(argv=None) -> dict:
                    help="replace settings of the run's env config in the evaluation cells (a probe; needs --out)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
+    if args.no_progress:  # a batch job: the evaluation logs one line per finished cell instead of a bar
+        logging.basicConfig(level=logging.INFO, format="[%(asctime)s][%(name)s][%(levelname)s] - %(message)s")
     env_overrides = parse_env_overrides(args.env)
     if env_overrides and args.out is None:
         p.error("--env changes the cell: give --out, so the run's own transfer/ results stay the scenario's")

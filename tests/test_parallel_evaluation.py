@@ -1,5 +1,6 @@
 """Parallel evaluation (`evaluate(workers=N)`) gives the serial rows bit for bit; evaluation videos."""
 
+import logging
 import math
 
 import pytest
@@ -64,12 +65,28 @@ def _same_rows(a, b):
                 assert x[k] == y[k], (k, x[k], y[k])
 
 
-def test_two_workers_give_the_serial_rows():
+def _case_lines(caplog) -> list[str]:
+    lines = [r.getMessage() for r in caplog.records if r.name == "peginsert.pipelines.evaluation"]
+    caplog.clear()
+    return lines
+
+
+def test_two_workers_give_the_serial_rows(caplog):
     kwargs = dict(parts=["part1"], boards=[None], test_cases=[1, 4], trials=6, seed=3,
                   env_kwargs={"pixels": False}, method_name="spiral_search", progress=False)
+    caplog.set_level(logging.INFO, logger="peginsert.pipelines.evaluation")
     serial = evaluate(InstantiatePolicyFactory(SPIRAL), **kwargs)
+    serial_lines = _case_lines(caplog)
     parallel = evaluate(SameThreads(InstantiatePolicyFactory(SPIRAL)), workers=2, **kwargs)
+    parallel_lines = _case_lines(caplog)
     _same_rows(serial, parallel)
+    # Without the bar, one log line per finished case, with that case's successes (either path).
+    for row, n in zip(serial, (1, 2), strict=True):
+        expected = (f"spiral_search: part1/pcb1 TC{row['test_case']} {row['successes']}/6 successes "
+                    f"({100 * row['successes'] / 6:.0f} %)")
+        assert serial_lines[n - 1].startswith(expected) and serial_lines[n - 1].endswith(f"[case {n} of 2]")
+    assert sorted(line.split(" [case")[0] for line in parallel_lines) == \
+        sorted(line.split(" [case")[0] for line in serial_lines)
     assert [r["test_case"] for r in parallel] == [1, 4]
     # Not a vacuous comparison: some trials succeed, with varying times.
     assert any(r["successes"] for r in serial) and any(r["std_time_s"] > 0 for r in serial if r["successes"] > 1)
