@@ -227,7 +227,7 @@ SENSITIVITY_RUNS ?= $(foreach r,sac_cpu_realistic_ch4/seed0 sac_cpu_realistic_30
 	mvdeepmdp_no_reward_realistic_ch4/seed0 mvdeepmdp_moe_realistic_ch4/seed2 \
 	mvdeepmdp_poe_realistic_ch4/seed2 mvdeepmdp_naive_realistic_ch4/seed2 mvdeepmdp_no_views_realistic_ch4/seed0 \
 	mvdeepmdp_beta_perdim_realistic_ch4_block1/seed0 mvdeepmdp_no_reward_realistic_ch4/seed1 \
-	mvdeepmdp_no_joint_gpoe_realistic_ch4/seed0,\
+	mvdeepmdp_no_joint_gpoe_realistic_ch4/seed0 mvdeepmdp_no_views_realistic_ch4/seed1 mvdeepmdp_concat_realistic_ch4/seed0,\
 	outputs/experiments/$(r))
 SENSITIVITY_TRIALS ?= 10
 results-action-sensitivity: setup
@@ -522,8 +522,7 @@ results-ch4-state-processing: setup
 # The figures from the committed results (Figs. 4.5/4.7/4.8 curves: rolling training success; bars: Table 4.2
 # zero-shot; Fig. 4.6: t-SNE + part silhouette of the fusions' and DeepMDP's latents, one panel per seed). Each
 # figure takes the variants that results/ holds so far (the gPoE / none / independent member is the MVDeepMDP row).
-# Each writes table.md beside its report, which the README includes (block results:chapter4/fig4_N; Fig. 4.8's
-# block goes in once its first concat / symlog run exists, as a block without its folder is an error).
+# Each writes table.md beside its report, which the README includes (block results:chapter4/fig4_N).
 CH4_GPOE := mvdeepmdp_beta_perdim_realistic_l2mm_3updates
 ch4_results = $(wildcard $(addprefix results/,$(CH4_GPOE) $(1)))
 ch4_figure = $(if $(word 2,$(call ch4_results,$(1))),$(PY) scripts/fusion_report.py $(call ch4_results,$(1)) \
