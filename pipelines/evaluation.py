@@ -331,22 +331,22 @@ def _evaluate_parallel(policy_factory, factory_bytes: bytes, cases, trials: int,
     tasks = deque((c, case, i) for c, case in enumerate(cases) for i in range(trials))
     spawned = min(workers, len(tasks)) - 1
     outcomes: list[dict[int, tuple[bool, int]]] = [{} for _ in cases]
-    meta: list[tuple | None] = [None] * len(cases)
+    rows: list[dict[str, Any] | None] = [None] * len(cases)  # a case's row, once its last trial is in
     bar = tqdm(total=len(tasks), desc=method_name, disable=not progress, dynamic_ncols=True)
 
     def record(result) -> None:
-        c, i, ok, steps, info = result
+        c, i, ok, steps, (part_name, board_name, l_xy, l_psi) = result
         outcomes[c][i] = (ok, steps)
-        meta[c] = info
         done, successes = len(outcomes[c]), sum(o for o, _ in outcomes[c].values())
         bar.update(1)
-        bar.set_postfix_str(f"{info[0]}/{info[1]} TC{cases[c][2]} success {successes}/{done} "
+        bar.set_postfix_str(f"{part_name}/{board_name} TC{cases[c][2]} success {successes}/{done} "
                             f"({100.0 * successes / done:.0f}%)")
-        if not progress and done == trials:
-            cases_done = sum(len(o) == trials for o in outcomes)
-            times = [steps * CONTROL_PERIOD_S for ok, steps in outcomes[c].values() if ok]
-            _log_case(method_name, _row(method_name, info[0], info[1], cases[c][2], info[2], info[3], trials,
-                                        times, seed), cases_done, len(cases))
+        if done == trials:
+            # Times in trial order, as the serial loop appends them (the mean and std are order-sensitive).
+            times = [steps * CONTROL_PERIOD_S for ok, steps in (outcomes[c][t] for t in range(trials)) if ok]
+            rows[c] = _row(method_name, part_name, board_name, cases[c][2], l_xy, l_psi, trials, times, seed)
+            if not progress:
+                _log_case(method_name, rows[c], sum(r is not None for r in rows), len(cases))
 
     local = _TrialRunner(policy_factory, seed, env_kwargs, video)
     try:
@@ -372,12 +372,6 @@ def _evaluate_parallel(policy_factory, factory_bytes: bytes, cases, trials: int,
     finally:
         local.close()
         bar.close()
-    rows = []
-    for c, (_, _, tc) in enumerate(cases):
-        # Times in trial order, as the serial loop appends them (the mean and std are order-sensitive).
-        times = [steps * CONTROL_PERIOD_S for ok, steps in (outcomes[c][i] for i in range(trials)) if ok]
-        part_name, board_name, l_xy, l_psi = meta[c]
-        rows.append(_row(method_name, part_name, board_name, tc, l_xy, l_psi, trials, times, seed))
     return rows
 
 
