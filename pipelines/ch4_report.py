@@ -41,7 +41,8 @@ from peginsert.pipelines.rliable_stats import (
 from peginsert.pipelines.transfer import SCENARIOS, THESIS_TABLES
 
 __all__ = ["BUDGET_RUNS", "EXPERIMENTS", "FUSION_VARIANTS", "TIERS", "TRAINED_ELSEWHERE", "load_adaptation", "load_histories",
-           "load_method_runs", "load_separation", "ranking_verdicts", "scenario_table", "success_at_updates", "write_report"]
+           "load_method_runs", "load_separation", "meets_finetune_target", "ranking_verdicts", "scenario_table",
+           "success_at_updates", "write_report"]
 
 #: thesis label -> results folder of its chapter-4 experiment (made by `make results-ch4-<label lowercased>`:
 #: every method under sac_cpu's protocol, 2 mm / 3 deg and 3 updates per rollout)
@@ -230,6 +231,18 @@ def _test_case_section(runs: Mapping[str, Mapping[str, Mapping[str, list[dict]]]
 
 #: thesis Fig. 4.3 / §4.3.2: MVDeepMDP reached 100 % after this many fine-tuning episodes
 THESIS_ADAPTATION = {"part2": 30, "part6": 40}
+#: issue 10, beyond the thesis: fine-tuning reaches >= 95 % on TC1 within this many episodes
+FINETUNE_TARGET, FINETUNE_EPISODES = 0.95, 30
+
+
+def meets_finetune_target(part_result: Mapping[str, object]) -> bool:
+    """Whether one part's fine-tuning reached the target within ``FINETUNE_EPISODES``: its TC1 after a
+    fine-tuning of at most that many episodes is >= ``FINETUNE_TARGET``, or its first 10-success streak
+    (``episodes_to_first_100``) ended by then. A longer fine-tuning's TC1 after was measured too late to count."""
+    first_full = part_result["episodes_to_first_100"]
+    after = part_result["final_success_tc1"]
+    return (first_full is not None and first_full <= FINETUNE_EPISODES) or (
+        after is not None and part_result["episodes"] <= FINETUNE_EPISODES and after >= FINETUNE_TARGET)
 
 
 def load_adaptation(results_root: str | Path, experiment: str) -> dict[str, dict]:
@@ -274,12 +287,20 @@ def _adaptation_section(adaptation: Mapping[str, Mapping[str, dict]], out_dir: P
             for run, summary in by_run.items() for r in summary["parts"]]
     if not adaptation:
         return lines + ["No run has been adapted yet.", ""]
-    lines += ["| Method | seed | part | zero-shot TC1 [%] | episodes to 100 % | TC1 after [%] | PAD reward-free: "
-              "steps, TC1 after [%] |", "|---|---|---|---|---|---|---|"]
+    lines += [f"| Method | seed | part | zero-shot TC1 [%] | episodes | successes in episodes 1-{FINETUNE_EPISODES} "
+              "| episodes to 100 % | TC1 after [%] | PAD reward-free: steps, TC1 after [%] |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for m, run, r, zero in rows:
         after = "-" if r["final_success_tc1"] is None else f"{100 * r['final_success_tc1']:.0f}"
+        early = r["successes"][:FINETUNE_EPISODES]
         lines.append(f"| {m} | {run} | {r['part']} | {'-' if zero is None else f'{100 * zero:.0f}'} | "
+                     f"{len(r['successes'])} | {sum(early):.0f} / {len(early)} | "
                      f"{r['episodes_to_first_100'] or 'not reached'} | {after} | {pad_adaptation_cell(r)} |")
+    met = [f"{m} {run} {r['part']}" for m, run, r, _ in rows if meets_finetune_target(r)]
+    lines.append(f"\nBeyond the thesis (issue 10): >= {100 * FINETUNE_TARGET:.0f} % on TC1 within {FINETUNE_EPISODES} "
+                 f"fine-tuning episodes (TC1 after a fine-tuning of at most {FINETUNE_EPISODES} episodes, or a "
+                 f"10-success streak by episode {FINETUNE_EPISODES}): met by {len(met)} of {len(rows)} fine-tunings"
+                 + (f" ({', '.join(met)})." if met else "."))
     untouched = [f"{m} {run}" for m, by_run in adaptation.items() for run, s in by_run.items() if not s["parts"]]
     if untouched:
         lines.append(f"\nNothing to adapt (every part >= 90 % zero-shot): {', '.join(untouched)}.")

@@ -17,6 +17,7 @@ from peginsert.pipelines.ch4_report import (
     FUSION_VARIANTS,
     TRAINED_ELSEWHERE,
     adaptation_colours,
+    meets_finetune_target,
     ranking_verdicts,
     scenario_table,
     write_report,
@@ -187,13 +188,29 @@ def test_script_reports_an_empty_results_folder_with_exit_1(tmp_path):
 def test_adaptation_section_lists_each_adapted_part(report):
     _, out, summary = report
     text = (out / "report.md").read_text()
-    assert "| DrQ | seed0 | part2 | 10 | 12 | 95 | - |" in text
-    assert "| DrQ | seed0, keep_buffer_utd10_30ep | part2 | 10 | not reached | 40 | - |" in text
-    assert "| MVDeepMDP, naive | seed0, thesis_30ep | part2 | 10 | not reached | 40 | - |" in text
+    # 12 episodes, 10 of them successes, the streak complete at episode 12
+    assert "| DrQ | seed0 | part2 | 10 | 12 | 10 / 12 | 12 | 95 | - |" in text
+    assert "| DrQ | seed0, keep_buffer_utd10_30ep | part2 | 10 | 12 | 10 / 12 | not reached | 40 | - |" in text
+    assert "| MVDeepMDP, naive | seed0, thesis_30ep | part2 | 10 | 12 | 10 / 12 | not reached | 40 | - |" in text
     # a probe's fine-tuning is listed too, and PAD's reward-free adaptation beside its fine-tuning
-    assert "| PAD, SAC's protocol, 1 px shift | seed0 | part2 | 10 | 12 | 95 | 1000, 35 |" in text
+    assert "| PAD, SAC's protocol, 1 px shift | seed0 | part2 | 10 | 12 | 10 / 12 | 12 | 95 | 1000, 35 |" in text
+    assert ("met by 2 of 4 fine-tunings (DrQ seed0 part2, PAD, SAC's protocol, 1 px shift seed0 part2)."
+            in text)
     assert list(summary["adaptation"]) == ["DrQ", "MVDeepMDP, naive", "PAD, SAC's protocol, 1 px shift"]
     assert (out / "adaptation.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize(("episodes", "first_full", "after", "met"), [
+    (30, None, 0.95, True),    # a 30-episode fine-tuning at the target on TC1 after
+    (30, None, 0.9, False),    # ... below it
+    (100, None, 1.0, False),   # TC1 after 100 episodes comes too late
+    (100, 30, 0.5, True),      # ... but a streak complete by episode 30 counts
+    (100, 31, 1.0, False),     # ... and one complete at 31 does not
+    (30, None, None, False),   # never evaluated
+])
+def test_finetune_target_counts_only_what_happened_within_30_episodes(episodes, first_full, after, met):
+    part = {"episodes": episodes, "episodes_to_first_100": first_full, "final_success_tc1": after}
+    assert meets_finetune_target(part) is met
 
 
 def test_adaptation_colours_give_every_probe_its_own_colour():
