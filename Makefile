@@ -229,7 +229,8 @@ SENSITIVITY_RUNS ?= $(foreach r,sac_cpu_realistic_ch4/seed0 sac_cpu_realistic_30
 	mvdeepmdp_beta_perdim_realistic_ch4_block1/seed0 mvdeepmdp_no_reward_realistic_ch4/seed1 \
 	mvdeepmdp_no_joint_gpoe_realistic_ch4/seed0 mvdeepmdp_no_views_realistic_ch4/seed1 mvdeepmdp_concat_realistic_ch4/seed0 \
 	mvdeepmdp_symlog_realistic_ch4/seed0 mvdeepmdp_concat_realistic_ch4/seed1 mvdeepmdp_no_joint_gpoe_realistic_ch4/seed1 \
-	mvdeepmdp_symlog_realistic_ch4/seed1 svea_cpu_realistic_l2mm_3updates/seed3 pad_cpu_realistic_l2mm_3updates/seed3,\
+	mvdeepmdp_symlog_realistic_ch4/seed1 svea_cpu_realistic_l2mm_3updates/seed3 pad_cpu_realistic_l2mm_3updates/seed3 \
+	dbc_cpu_realistic_l2mm_3updates/seed3,\
 	outputs/experiments/$(r))
 SENSITIVITY_TRIALS ?= 10
 results-action-sensitivity: setup
