@@ -209,18 +209,20 @@ def pad_adaptation_cell(part_result: Mapping[str, Any]) -> str:
 
 
 def write_adaptation_report(out_dir: str | Path, results: Sequence[Mapping[str, Any]],
-                            zero_shot: Mapping[str, float], method: str) -> Path:
-    """`summary.json`, `adaptation.md` (one row per part) and `adaptation.png` (rolling success per episode)."""
+                            zero_shot: Mapping[str, float], method: str, recipe: Sequence[str] = ()) -> Path:
+    """`summary.json`, `adaptation.md` (one row per part) and `adaptation.png` (rolling success per episode).
+    `recipe`: how the fine-tuning departs from the training hyperparameters (overrides, buffer choices), if at all."""
     import matplotlib.pyplot as plt
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "summary.json").write_text(json.dumps({"method": method, "window": WINDOW,
+    (out_dir / "summary.json").write_text(json.dumps({"method": method, "window": WINDOW, "recipe": list(recipe),
                                                       "zero_shot_tc1": dict(zero_shot), "parts": list(results)},
                                                      indent=2) + "\n")
+    changed = f", except: {'; '.join(recipe)}" if recipe else ""
     lines = [f"# Test-time adaptation of {method} (Fig. 4.3)", "",
-             f"Fine-tuning with the training hyperparameters; episodes to 100 %: first episode ending {WINDOW} "
-             "consecutive successes.", "",
+             f"Fine-tuning with the training hyperparameters{changed}; episodes to 100 %: first episode ending "
+             f"{WINDOW} consecutive successes.", "",
              "| Part | zero-shot TC1 [%] | fine-tuning episodes | env steps | episodes to 100 % | TC1 after [%] "
              "| PAD reward-free: steps, TC1 after [%] |",
              "|---|---|---|---|---|---|---|"]

@@ -107,7 +107,11 @@ def main(argv=None) -> int:
         print(f"adapt: {stop}; rerun the same command to continue (finished parts are not repeated)",
               file=sys.stderr, flush=True)
         return stop.exit_code
-    print(write_adaptation_report(out, results, zero_shot_rates(args.run), str(cfg.pipeline.name)).read_text())
+    recipe = [*overrides, *(["the training run's replay buffer kept"] if args.keep_source_buffer else []),
+              *([f"{args.mix_source_buffer:g} of every batch from the training buffer"]
+                if args.mix_source_buffer is not None else [])]
+    print(write_adaptation_report(out, results, zero_shot_rates(args.run), str(cfg.pipeline.name),
+                                  recipe=recipe).read_text())
     if args.keep_in is not None:
         kept = copy_matching(out, args.keep_in / out.name, ADAPTATION_FILES)
         print(f"adapt: kept {len(kept)} files in {args.keep_in / out.name}", flush=True)

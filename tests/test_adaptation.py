@@ -18,6 +18,7 @@ from peginsert.pipelines.adaptation import (
     pad_adapt,
     parts_below,
     rolling_success,
+    write_adaptation_report,
 )
 from peginsert.pipelines.checkpoint import load_checkpoint
 from peginsert.pipelines.evaluation import load_rows, write_csv
@@ -163,6 +164,21 @@ def test_adapt_script_stopped_by_sigterm_exits_143_and_says_how_to_resume(traine
                  "--no-progress"]) == 143
     err = capsys.readouterr().err
     assert "SIGTERM stopped training at env step 42; checkpoint saved to" in err and "rerun the same command" in err
+
+
+def test_adaptation_report_names_what_the_recipe_changed(tmp_path):
+    part = {"part": "part6", "episodes": 2, "env_steps": 150, "episodes_to_first_100": None,
+            "final_success_tc1": 0.5, "final_trials": 2, "successes": [0.0, 1.0]}
+    write_adaptation_report(tmp_path / "plain", [part], {"part6": 0.0}, "sac_cpu")
+    assert "Fine-tuning with the training hyperparameters; episodes" in (tmp_path / "plain" / "adaptation.md").read_text()
+    assert json.loads((tmp_path / "plain" / "summary.json").read_text())["recipe"] == []
+    recipe = ["train.updates_per_batch=10", "0.5 of every batch from the training buffer"]
+    write_adaptation_report(tmp_path / "recipe", [part], {"part6": 0.0}, "sac_cpu", recipe=recipe)
+    text = (tmp_path / "recipe" / "adaptation.md").read_text()
+    assert ("Fine-tuning with the training hyperparameters, except: train.updates_per_batch=10; 0.5 of every batch "
+            "from the training buffer; episodes") in text
+    assert "| part6 | 0 | 2 | 150 | not reached | 50 | - |" in text
+    assert json.loads((tmp_path / "recipe" / "summary.json").read_text())["recipe"] == recipe
 
 
 def test_adapt_script_passes_the_overrides_after_double_dash_and_refuses_an_unknown_key(trained, tmp_path,
