@@ -181,6 +181,7 @@ def pad_adapt(run_dir: str | Path, part: str, out_dir: str | Path, *, steps: int
     loss = next(o.loss for o in updater.objectives if isinstance(o.loss, InverseDynamicsLoss))
     env_kwargs = cell_env_kwargs(OmegaConf.to_container(cfg.env, resolve=True))
     env = make_env(part=part, test_case=1, seed=PAD_ADAPTATION_SEED, **env_kwargs)
+    torch.manual_seed(PAD_ADAPTATION_SEED)  # the policy's exploration and the augmentation's draws: rerun = same result
     try:
         losses = adapt_encoder(env, modules.policy, modules.encoder, loss, steps=int(steps),
                                augmentation=updater.augmentation)

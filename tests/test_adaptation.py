@@ -217,6 +217,9 @@ def test_pad_adapts_its_encoder_without_reward_then_evaluates(trained, tmp_path)
     assert [(r["part"], r["test_case"], r["method"]) for r in rows] == [("part2", 1, "pad_cpu_pad_adapted")]
     assert len((tmp_path / "pad" / "losses.csv").read_text().splitlines()) == 1 + 5
     assert json.loads((tmp_path / "pad" / "summary.json").read_text()) == summary
+    # the same adaptation again is the same adaptation: its exploration and augmentation draws are seeded
+    assert pad_adapt(run, "part2", tmp_path / "pad_again", steps=5, trials=1) == summary
+    assert (tmp_path / "pad_again" / "losses.csv").read_text() == (tmp_path / "pad" / "losses.csv").read_text()
     # the checkpoint on disk is untouched: adaptation changes the loaded copy only
     after = torch.load(run / "checkpoints" / "last.pt", weights_only=True)["modules"]["encoder"]
     assert all(torch.equal(before[k], after[k]) for k in before)
