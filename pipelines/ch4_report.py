@@ -258,13 +258,19 @@ def load_adaptation(results_root: str | Path, experiment: str) -> dict[str, dict
 
 def adaptation_colours(labels: Iterable[str]) -> dict[str, str]:
     """Fig. 4.3's line colour per label: methods first in their fixed order, then probes as they come, each its
-    own colour of matplotlib's cycle (a probe is not in EXPERIMENTS; one fallback colour merged probes' curves).
-    Past the cycle's 10 colours they repeat, so more than 10 labels raise rather than draw two as one."""
+    own colour (a probe is not in EXPERIMENTS; one fallback colour merged probes' curves). Up to 10 labels take
+    matplotlib's default cycle, up to 20 the tab20 palette; past 20 colours would repeat, so more labels raise
+    rather than draw two as one."""
+    import matplotlib
+
     labels = list(labels)
     ordered = [m for m in EXPERIMENTS if m in labels] + [m for m in labels if m not in EXPERIMENTS]
-    if len(ordered) > 10:
-        raise ValueError(f"Fig. 4.3 draws at most 10 labels apart, got {len(ordered)}: {ordered}")
-    return {m: f"C{i}" for i, m in enumerate(ordered)}
+    if len(ordered) > 20:
+        raise ValueError(f"Fig. 4.3 draws at most 20 labels apart, got {len(ordered)}: {ordered}")
+    if len(ordered) <= 10:
+        return {m: f"C{i}" for i, m in enumerate(ordered)}
+    palette = matplotlib.colormaps["tab20"].colors
+    return {m: matplotlib.colors.to_hex(palette[i]) for i, m in enumerate(ordered)}
 
 
 def _adaptation_section(adaptation: Mapping[str, Mapping[str, dict]], out_dir: Path) -> list[str]:

@@ -217,8 +217,10 @@ def test_adaptation_colours_give_every_probe_its_own_colour():
     colours = adaptation_colours(["PAD, SAC's protocol, 1 px shift", "MVDeepMDP, naive", "DrQ", "MVDeepMDP"])
     assert list(colours) == ["DrQ", "MVDeepMDP", "PAD, SAC's protocol, 1 px shift", "MVDeepMDP, naive"]
     assert len(set(colours.values())) == 4
-    with pytest.raises(ValueError, match="at most 10"):
-        adaptation_colours([f"probe {i}" for i in range(11)])
+    many = adaptation_colours([f"probe {i}" for i in range(20)])  # past the default cycle: still 20 apart
+    assert len(set(many.values())) == 20
+    with pytest.raises(ValueError, match="at most 20"):
+        adaptation_colours([f"probe {i}" for i in range(21)])
 
 
 def test_latents_section_checks_the_thesis_reading_on_the_silhouette(report):
