@@ -277,7 +277,7 @@ def _adaptation_section(adaptation: Mapping[str, Mapping[str, dict]], out_dir: P
     """Fig. 4.3: per method, seed and part the episodes to 100 % and TC1 after fine-tuning, and the curves."""
     import matplotlib.pyplot as plt
 
-    from peginsert.pipelines.adaptation import pad_adaptation_cell, rolling_success
+    from peginsert.pipelines.adaptation import WINDOW, pad_adaptation_cell, rolling_success
 
     lines = ["## Test-time adaptation (Fig. 4.3)", "",
              "Fine-tuned for 100 episodes with the training hyperparameters on every Table 4.2 part under 90 % "
@@ -305,7 +305,7 @@ def _adaptation_section(adaptation: Mapping[str, Mapping[str, dict]], out_dir: P
     met = [f"{m} {run} {r['part']}" for m, run, r, _ in rows if meets_finetune_target(r)]
     lines.append(f"\nBeyond the thesis (issue 10): >= {100 * FINETUNE_TARGET:.0f} % on TC1 within {FINETUNE_EPISODES} "
                  f"fine-tuning episodes (TC1 after a fine-tuning of at most {FINETUNE_EPISODES} episodes, or a "
-                 f"10-success streak by episode {FINETUNE_EPISODES}): met by {len(met)} of {len(rows)} fine-tunings"
+                 f"{WINDOW}-success streak by episode {FINETUNE_EPISODES}): met by {len(met)} of {len(rows)} fine-tunings"
                  + (f" ({', '.join(met)})." if met else "."))
     untouched = [f"{m} {run}" for m, by_run in adaptation.items() for run, s in by_run.items() if not s["parts"]]
     if untouched:
